@@ -1,0 +1,380 @@
+"""The one validated configuration of the stack: every tunable, with its unit.
+
+A config is a tree of frozen dataclasses.  Each leaf declares its unit and
+meaning in ``field(metadata=...)``; ``load_config`` reads TOML on top of the
+embedded defaults, applies ``--set section.key=value`` overrides and
+validates everything, raising :class:`ConfigError` with a one-line message
+that names the offending key.  The field name carries the unit suffix
+(``_N``, ``_m``, ``_s``, ``_hz`` ...) so a TOML file reads unambiguously.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+class ConfigError(ValueError):
+    """Bad configuration or scenario: the message is one line, names the key."""
+
+
+def _f(default, unit: str, doc: str, check=None):
+    return field(default=default, metadata={"unit": unit, "doc": doc, "check": check})
+
+
+def _fl(default, unit: str, doc: str, check=None):
+    return field(default_factory=lambda: list(default), metadata={"unit": unit, "doc": doc, "check": check})
+
+
+def positive(v):
+    return None if v > 0 else "must be > 0"
+
+
+def non_negative(v):
+    return None if v >= 0 else "must be >= 0"
+
+
+def all_positive(v):
+    return None if all(x > 0 for x in v) else "every entry must be > 0"
+
+
+def all_non_negative(v):
+    return None if all(x >= 0 for x in v) else "every entry must be >= 0"
+
+
+def length(n):
+    def chk(v):
+        return None if len(v) == n else f"needs {n} values, got {len(v)}"
+    return chk
+
+
+def both(*checks):
+    def chk(v):
+        for c in checks:
+            msg = c(v)
+            if msg:
+                return msg
+        return None
+    return chk
+
+
+def one_of(*choices):
+    def chk(v):
+        return None if v in choices else f"must be one of {', '.join(map(repr, choices))}"
+    return chk
+
+
+def spd_matrix(v):
+    """A stiffness: 3 values (diagonal) or 9 (row-major), symmetric positive definite."""
+    if len(v) not in (3, 9):
+        return "needs 3 values (diagonal) or 9 (row-major 3x3)"
+    K = np.diag(v) if len(v) == 3 else np.asarray(v, float).reshape(3, 3)
+    if not np.allclose(K, K.T, atol=1e-12):
+        return "must be symmetric"
+    if np.min(np.linalg.eigvalsh(K)) <= 0:
+        return "must be positive definite"
+    return None
+
+
+def as_matrix(v) -> np.ndarray:
+    return np.diag(np.asarray(v, float)) if len(v) == 3 else np.asarray(v, float).reshape(3, 3)
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    mass_kg: float = _f(1.6, "kg", "vehicle mass (paper)", positive)
+    inertia_kg_m2: list = _fl([0.02, 0.02, 0.04], "kg m^2", "principal inertia about FRD x, y, z", both(length(3), all_positive))
+    tilt_deg: float = _f(47.0, "deg", "rotor tilt alpha*, alternating sign (paper)", lambda v: None if 0 <= v < 90 else "must be in [0, 90)")
+    arm_length_m: float = _f(0.3, "m", "distance from the central axis to each rotor", positive)
+    drag_ratio_m: float = _f(0.01, "m", "drag torque / thrust, gamma", non_negative)
+    spin: list = _fl([1, -1, 1, -1, 1, -1], "1", "rotor spin direction sigma_i", both(length(6), lambda v: None if all(x in (1, -1) for x in v) else "entries must be 1 or -1"))
+    rotor_max_thrust_N: float = _f(16.0, "N", "maximum thrust per rotor (paper)", positive)
+    rotor_min_thrust_N: float = _f(0.0, "N", "minimum thrust per rotor (no reversing)", non_negative)
+    thrust_curve_k: float = _f(0.5, "1", "thrust curve: T/T_max = (1-k) u + k u^2 for command u in [0, 1]", lambda v: None if 0 <= v <= 1 else "must be in [0, 1]")
+    motor_time_constant_s: float = _f(0.03, "s", "first-order rotor thrust lag", non_negative)
+    tool_offset_m: list = _fl([0.35, 0.0, 0.0], "m", "end-effector position in FRD body frame", length(3))
+    gravity_m_s2: float = _f(9.81, "m/s^2", "gravity", positive)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    rate_hz: float = _f(250.0, "Hz", "control rate (the paper's experiment ran at 100 Hz)", lambda v: None if 10 <= v <= 2000 else "must be in [10, 2000]")
+    stiffness_translational_N_m: list = _fl([15.0, 15.0, 30.0], "N/m", "K_t, spring between E and C, in C", spd_matrix)
+    stiffness_rotational_Nm_rad: list = _fl([3.0, 3.0, 3.0], "N m/rad", "K_R (the paper's orientational stiffness; G_o = 1/2 tr(K_R) I - K_R)", spd_matrix)
+    damping_translational_Ns_m: list = _fl([10.0, 10.0, 10.0], "N s/m", "K_d linear part, body frame", both(length(3), all_positive))
+    damping_rotational_Nms_rad: list = _fl([0.5, 0.5, 0.5], "N m s/rad", "K_d angular part, body frame", both(length(3), all_positive))
+    observer_gain_1_s: list = _fl([30.0] * 6, "1/s", "K_o per wrench component (tau, f); time constant 1/K_o", both(length(6), all_positive))
+    allocation_weights: list = _fl([10.0, 10.0, 10.0, 1.0, 1.0, 3.0], "1", "priority when rotors saturate: tau_x,y,z, f_x,y,z (FRD)", both(length(6), all_positive))
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    kp: float = _f(0.2, "1", "K_p,w of eq. (22) on the normal force", non_negative)
+    ki_1_s: float = _f(4.0, "1/s", "K_i,w of eq. (22)", non_negative)
+    feedforward: bool = _f(True, "", "add the commanded force to the PI output (inside the tank port)")
+    max_force_N: float = _f(30.0, "N", "limit of the tracking force", positive)
+    integrator_limit_N: float = _f(20.0, "N", "anti-windup clamp of the integrator output", positive)
+    contact_threshold_N: float = _f(0.3, "N", "estimated normal force below which tracking pauses (contact lost); resumes above twice it", positive)
+
+
+@dataclass(frozen=True)
+class TankConfig:
+    enabled: bool = _f(True, "", "energy tank on (off reproduces the paper's Fig. 4a)")
+    topology: str = _f("wrench-only", "", "which ports go through the tank: 'wrench-only' (observer outside) or 'paper' (tracking and observer, as published)", one_of("wrench-only", "paper"))
+    initial_J: float = _f(100.0, "J", "E_t at start (paper's experiment)", positive)
+    min_J: float = _f(5.0, "J", "E^-: below it the tank detaches the ports", positive)
+    max_J: float = _f(150.0, "J", "E^+: the energy budget, no filling above", positive)
+    hysteresis_J: float = _f(0.5, "J", "alpha re-opens only above E^- + this", non_negative)
+    eta1: float = _f(0.5, "1", "eta_1: share of the damper's dissipation routed to the tank", lambda v: None if 0 < v <= 1 else "must be in (0, 1]")
+    eta2: float = _f(1.0, "1", "eta_2: share of the observer's dissipation routed to the tank (paper topology)", lambda v: None if 0 < v <= 1 else "must be in (0, 1]")
+    safety_factor: float = _f(2.0, "1", "predictive gate: the tank must hold this many times the next period's expected draw", lambda v: None if v >= 1 else "must be >= 1")
+    reference_moves_through_tank: bool = _f(True, "", "moving the command frame is paid by the tank (held when it cannot pay)")
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    enabled: bool = _f(False, "", "fused-state errors on (off: perfect state)")
+    pos_noise_m: float = _f(0.002, "m", "position error std", non_negative)
+    vel_noise_m_s: float = _f(0.004, "m/s", "velocity error std", non_negative)
+    att_noise_rad: float = _f(0.002, "rad", "attitude error std", non_negative)
+    gyro_noise_rad_s: float = _f(0.004, "rad/s", "angular rate error std", non_negative)
+    correlation_time_s: float = _f(0.05, "s", "errors are first-order Gauss-Markov (a fused estimate is filtered)", positive)
+    pos_bias_m: list = _fl([0.0, 0.0, 0.0], "m", "constant position bias, NED", length(3))
+    latency_s: float = _f(0.0, "s", "age of the state when the controller reads it", non_negative)
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    physics_rate_hz: float = _f(1000.0, "Hz", "rigid-body integration rate (>= 1 kHz)", lambda v: None if v >= 1000 else "must be >= 1000")
+    seed: int = _f(0, "", "random seed (sensor noise, sweeps)")
+    ground_stiffness_N_m: float = _f(3000.0, "N/m", "ground plane stiffness (per contact point)", positive)
+    ground_damping_Ns_m: float = _f(60.0, "N s/m", "ground plane damping", non_negative)
+    ground_friction: float = _f(0.6, "1", "ground Coulomb friction", non_negative)
+
+
+@dataclass(frozen=True)
+class LogConfig:
+    enabled: bool = _f(True, "", "write a ULog flight log")
+    dir: str = _f("logs", "", "folder for flight logs")
+    tlog: bool = _f(False, "", "also record the raw MAVLink link as .tlog")
+
+
+@dataclass(frozen=True)
+class TelemetryConfig:
+    enabled: bool = _f(True, "", "publish telemetry over zenoh")
+    vehicle_id: str = _f("hexa1", "", "key prefix hexa/<vehicle_id>/...")
+    mode: str = _f("peer", "", "zenoh mode", one_of("peer", "client"))
+    listen: list = _fl(["tcp/127.0.0.1:7447"], "", "zenoh listen endpoints")
+    connect: list = _fl([], "", "zenoh endpoints to connect to (a router in client mode)")
+    multicast_scouting: bool = _f(False, "", "zenoh multicast scouting")
+    max_rate_hz: float = _f(50.0, "Hz", "per-topic publish rate limit", positive)
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    offboard_timeout_s: float = _f(0.5, "s", "COM_OF_LOSS_T: setpoint loss before the autopilot takes over", positive)
+    state_timeout_periods: int = _f(5, "periods", "state older than this many control periods stops the commands", lambda v: None if v >= 1 else "must be >= 1")
+    stream_rate_hz: float = _f(0.0, "Hz", "ODOMETRY rate to request (0: the control rate)", non_negative)
+    signing_key: str = _f("", "", "path of a MAVLink 2 signing key file (32 bytes or hex); empty: unsigned")
+
+
+@dataclass(frozen=True)
+class Config:
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    tank: TankConfig = field(default_factory=TankConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    link: LinkConfig = field(default_factory=LinkConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+    telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+
+
+# ---------------------------------------------------------------------------
+# generic tree handling (also used by scenarios)
+
+def _is_dc(t) -> bool:
+    return isinstance(t, type) and dataclasses.is_dataclass(t)
+
+
+def _coerce(key: str, value: Any, default: Any):
+    """Coerce a TOML/CLI value to the type of the default, or fail naming key."""
+    if isinstance(default, bool):
+        if isinstance(value, bool):
+            return value
+        raise ConfigError(f"{key}: expected true or false, got {value!r}")
+    if isinstance(default, int) and not isinstance(default, bool):
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        raise ConfigError(f"{key}: expected an integer, got {value!r}")
+    if isinstance(default, float):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            v = float(value)
+            if not math.isfinite(v):
+                raise ConfigError(f"{key}: must be finite, got {value!r}")
+            return v
+        raise ConfigError(f"{key}: expected a number, got {value!r}")
+    if isinstance(default, str):
+        if isinstance(value, str):
+            return value
+        raise ConfigError(f"{key}: expected a string, got {value!r}")
+    if isinstance(default, list):
+        if not isinstance(value, list):
+            raise ConfigError(f"{key}: expected a list, got {value!r}")
+        proto = default[0] if default else None
+        out = []
+        for i, x in enumerate(value):
+            if proto is None:
+                out.append(x)
+            else:
+                out.append(_coerce(f"{key}[{i}]", x, proto))
+        return out
+    return value
+
+
+def build(cls, data: dict | None, prefix: str = ""):
+    """Build dataclass ``cls`` from a mapping, rejecting unknown keys."""
+    data = dict(data or {})
+    kwargs = {}
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in names:
+            near = [n for n in names if n.split("_")[0] == str(key).split("_")[0]]
+            hint = f" (did you mean {near[0]!r}?)" if near else ""
+            raise ConfigError(f"{prefix}{key}: unknown key{hint}")
+    for name, f in names.items():
+        key = f"{prefix}{name}"
+        ftype = f.type if not isinstance(f.type, str) else typing.get_type_hints(cls)[name]
+        if _is_dc(ftype):
+            sub = data.get(name, {})
+            if not isinstance(sub, dict):
+                raise ConfigError(f"{key}: expected a table")
+            kwargs[name] = build(ftype, sub, key + ".")
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else (
+            f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
+        if name in data:
+            v = _coerce(key, data[name], default) if default is not None else data[name]
+        else:
+            if default is None and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise ConfigError(f"{key}: missing")
+            v = default
+        chk = f.metadata.get("check")
+        if chk is not None:
+            msg = chk(v)
+            if msg:
+                raise ConfigError(f"{key} = {v!r}: {msg}")
+        kwargs[name] = v
+    return cls(**kwargs)
+
+
+def to_dict(obj) -> dict:
+    return dataclasses.asdict(obj)
+
+
+def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
+    """{'a': {'b': 1}} -> {'a.b': 1} (lists kept as values)."""
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def parse_value(text: str):
+    """A --set value: TOML literal (number, bool, list, quoted string) or a bare string."""
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def apply_set(data: dict, assignment: str) -> None:
+    """Apply one ``dotted.key=value`` override to a nested mapping in place."""
+    if "=" not in assignment:
+        raise ConfigError(f"--set {assignment!r}: expected KEY=VALUE")
+    key, _, text = assignment.partition("=")
+    key = key.strip()
+    parts = key.split(".")
+    if not all(parts):
+        raise ConfigError(f"--set {assignment!r}: bad key")
+    node = data
+    for p in parts[:-1]:
+        nxt = node.setdefault(p, {})
+        if not isinstance(nxt, dict):
+            raise ConfigError(f"{key}: {p} is not a table")
+        node = nxt
+    node[parts[-1]] = parse_value(text.strip())
+
+
+def deep_merge(base: dict, extra: dict) -> dict:
+    out = dict(base)
+    for k, v in extra.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def read_toml(path: str | Path) -> dict:
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no such file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{p}: not valid TOML ({e})") from None
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read ({e.strerror})") from None
+
+
+def validate(cfg: Config) -> Config:
+    """Cross-field checks that a single key cannot express."""
+    v, t = cfg.vehicle, cfg.tank
+    hover = v.mass_kg * v.gravity_m_s2 / (6.0 * math.cos(math.radians(v.tilt_deg)))
+    if v.rotor_max_thrust_N <= hover:
+        raise ConfigError(f"vehicle.rotor_max_thrust_N = {v.rotor_max_thrust_N}: below the hover thrust per rotor ({hover:.2f} N)")
+    if v.rotor_min_thrust_N >= hover:
+        raise ConfigError(f"vehicle.rotor_min_thrust_N = {v.rotor_min_thrust_N}: at or above the hover thrust per rotor ({hover:.2f} N)")
+    if not t.min_J < t.initial_J <= t.max_J:
+        raise ConfigError(f"tank.initial_J = {t.initial_J}: must satisfy tank.min_J < initial_J <= tank.max_J ({t.min_J} .. {t.max_J})")
+    return cfg
+
+
+def config_from_dict(data: dict) -> Config:
+    return validate(build(Config, data))
+
+
+def load_config(path: str | Path | None = None, sets: list[str] = (), base: dict | None = None) -> Config:
+    data = dict(base or {})
+    if path is not None:
+        data = deep_merge(data, read_toml(path))
+    for s in sets:
+        apply_set(data, s)
+    return config_from_dict(data)
+
+
+def describe(cls=Config, prefix: str = "") -> list[tuple[str, Any, str, str]]:
+    """(key, default, unit, doc) for every leaf: the reference table in the README."""
+    rows = []
+    for f in dataclasses.fields(cls):
+        ftype = typing.get_type_hints(cls)[f.name]
+        if _is_dc(ftype):
+            rows += describe(ftype, f"{prefix}{f.name}.")
+        else:
+            d = f.default if f.default is not dataclasses.MISSING else f.default_factory()
+            rows.append((prefix + f.name, d, f.metadata.get("unit", ""), f.metadata.get("doc", "")))
+    return rows
