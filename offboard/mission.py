@@ -1,0 +1,196 @@
+"""Scenarios: what the vehicle is asked to do (phases of command frame and
+force), and where it flies (walls).  A scenario is a TOML file a user can
+read and copy; the embedded ones live in ``offboard/scenarios``.
+Pure: a scenario + time gives a reference vector, no I/O besides loading.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .config import ConfigError, VehicleConfig, _f, _fl, apply_set, build, length, non_negative, positive, read_toml
+from .control.controller import R_DIR, R_FCMD, R_PC, R_RC, R_SIZE, R_TRACK
+from .geometry import euler_to_rot
+
+
+def unit3(v):
+    if len(v) != 3:
+        return "needs 3 values"
+    n = math.sqrt(sum(x * x for x in v))
+    return None if n > 1e-9 else "must be a non-zero vector"
+
+
+@dataclass(frozen=True)
+class Wall:
+    point_m: list = _fl([1.0, 0.0, -1.5], "m", "a point on the wall surface, NED", length(3))
+    normal: list = _fl([-1.0, 0.0, 0.0], "1", "normal out of the wall (towards the vehicle), NED", unit3)
+    stiffness_N_m: float = _f(1000.0, "N/m", "wall stiffness", positive)
+    damping_Ns_m: float = _f(5.0, "N s/m", "wall damping", non_negative)
+    friction: float = _f(0.0, "1", "Coulomb friction coefficient", non_negative)
+    velocity_m_s: list = _fl([0.0, 0.0, 0.0], "m/s", "wall velocity (a moving or receding wall), NED", length(3))
+    t_on_s: float = _f(0.0, "s", "the wall exists from ...", non_negative)
+    t_off_s: float = _f(1e9, "s", "... until (contact lost / regained)", positive)
+
+
+@dataclass(frozen=True)
+class Phase:
+    name: str = _f("phase", "", "phase name (in logs and summaries)")
+    t0_s: float = _f(0.0, "s", "start time", non_negative)
+    command_position_m: list = _fl([0.0, 0.0, -1.5], "m", "command frame C position, NED: where the end-effector E is pulled to", length(3))
+    command_rpy_deg: list = _fl([0.0, 0.0, 0.0], "deg", "command frame C roll, pitch, yaw", length(3))
+    ramp_s: float = _f(0.0, "s", "move C linearly from the previous phase's over this time", non_negative)
+    tracking: bool = _f(False, "", "wrench tracking on")
+    force_N: float = _f(0.0, "N", "commanded normal force on the surface", non_negative)
+    force_amp_N: float = _f(0.0, "N", "sinusoid amplitude on top of force_N", non_negative)
+    force_freq_hz: float = _f(0.0, "Hz", "sinusoid frequency", non_negative)
+    force_steps_N: list = _fl([], "N", "piecewise-constant force: [[t_rel_s, force_N], ...] (overrides force_N)")
+    direction: list = _fl([1.0, 0.0, 0.0], "1", "pushing direction into the surface, NED", unit3)
+
+
+@dataclass(frozen=True)
+class Initial:
+    position_m: list = _fl([0.0, 0.0, -1.5], "m", "initial CoM position, NED", length(3))
+    rpy_deg: list = _fl([0.0, 0.0, 0.0], "deg", "initial roll, pitch, yaw", length(3))
+    on_ground: bool = _f(False, "", "start landed, rotors stopped (else hovering)")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str = _f("unnamed", "", "scenario name")
+    description: str = _f("", "", "what it shows")
+    duration_s: float = _f(30.0, "s", "flight time", positive)
+    contact_wall: int = _f(0, "", "index of the wall whose normal force is 'the contact force'")
+    initial: Initial = field(default_factory=Initial)
+    walls: list = field(default_factory=list)
+    phases: list = field(default_factory=list)
+    config: dict = field(default_factory=dict)   # overrides of the Config (same keys)
+    plant: dict = field(default_factory=dict)    # the TRUE vehicle where it differs from the controller's model (vehicle.* keys)
+
+
+def _build_scenario(data: dict) -> Scenario:
+    data = dict(data)
+    walls = data.pop("walls", [])
+    phases = data.pop("phases", [])
+    cfg = data.pop("config", {})
+    plant = data.pop("plant", {})
+    if not isinstance(walls, list) or not isinstance(phases, list):
+        raise ConfigError("scenario: walls and phases must be arrays of tables ([[walls]], [[phases]])")
+    sc = build(Scenario, data, "scenario.")
+    ws = tuple(build(Wall, w, f"scenario.walls[{i}].") for i, w in enumerate(walls))
+    ps = tuple(build(Phase, p, f"scenario.phases[{i}].") for i, p in enumerate(phases))
+    if not ps:
+        raise ConfigError("scenario.phases: at least one phase is needed")
+    for i in range(1, len(ps)):
+        if ps[i].t0_s <= ps[i - 1].t0_s:
+            raise ConfigError(f"scenario.phases[{i}].t0_s = {ps[i].t0_s}: phases must start in increasing order")
+    if ps[0].t0_s != 0.0:
+        raise ConfigError("scenario.phases[0].t0_s: the first phase must start at 0")
+    if ws and not 0 <= sc.contact_wall < len(ws):
+        raise ConfigError(f"scenario.contact_wall = {sc.contact_wall}: no such wall")
+    if not isinstance(cfg, dict):
+        raise ConfigError("scenario.config: expected a table")
+    if not isinstance(plant, dict):
+        raise ConfigError("scenario.plant: expected a table")
+    build(VehicleConfig, plant, "scenario.plant.")   # keys and values checked now, merged onto the model in sim
+    return dataclasses.replace(sc, walls=ws, phases=ps, config=cfg, plant=plant)
+
+
+def builtin_scenarios() -> list[str]:
+    root = resources.files("offboard") / "scenarios"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def scenario_data(name_or_path: str) -> dict:
+    """Raw TOML of a built-in scenario name or a file path."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        return read_toml(p)
+    root = resources.files("offboard") / "scenarios" / f"{name_or_path}.toml"
+    if not root.is_file():
+        raise ConfigError(f"scenario {name_or_path!r}: not a file and not a built-in ({', '.join(builtin_scenarios())})")
+    with resources.as_file(root) as f:
+        return read_toml(f)
+
+
+def load_scenario(name_or_path: str, sets: list[str] = ()) -> Scenario:
+    """Load and validate; ``sets`` are ``scenario.key=value`` overrides
+    (``scenario.phases.regulate.force_N=12`` addresses a phase by name,
+    ``scenario.walls.0.stiffness_N_m=5e3`` a wall by index)."""
+    data = scenario_data(name_or_path)
+    for s in sets:
+        key, _, val = s.partition("=")
+        parts = key.strip().split(".")[1:]
+        if len(parts) >= 3 and parts[0] in ("phases", "walls"):
+            items = data.get(parts[0], [])
+            sel = parts[1]
+            idx = None
+            if sel.isdigit():
+                idx = int(sel)
+            else:
+                idx = next((i for i, ph in enumerate(items) if ph.get("name") == sel), None)
+            if idx is None or idx >= len(items):
+                raise ConfigError(f"{key.strip()}: no {parts[0][:-1]} {sel!r} in the scenario")
+            apply_set(items[idx], ".".join(parts[2:]) + "=" + val)
+        else:
+            apply_set(data, ".".join(parts) + "=" + val)
+    return _build_scenario(data)
+
+
+def walls_array(sc: Scenario) -> np.ndarray:
+    from sitl.physics.contact import W_SIZE
+    rows = []
+    for w in sc.walls:
+        n = np.asarray(w.normal, float)
+        n /= np.linalg.norm(n)
+        rows.append(np.r_[w.point_m, n, w.stiffness_N_m, w.damping_Ns_m, w.friction, w.velocity_m_s, w.t_on_s, w.t_off_s])
+    return np.asarray(rows, float).reshape(-1, W_SIZE)
+
+
+class Mission:
+    """Scenario + time -> reference vector for the controller."""
+
+    def __init__(self, sc: Scenario):
+        self.sc = sc
+        self.phases = sc.phases
+        self.t0 = np.array([p.t0_s for p in sc.phases])
+        self.pos = [np.asarray(p.command_position_m, float) for p in sc.phases]
+        self.rot = [euler_to_rot(*np.radians(p.command_rpy_deg)) for p in sc.phases]
+        self.dirs = [np.asarray(p.direction, float) / np.linalg.norm(p.direction) for p in sc.phases]
+        self.ref = np.zeros(R_SIZE)
+
+    def phase_index(self, t: float) -> int:
+        return max(0, int(np.searchsorted(self.t0, t, side="right")) - 1)
+
+    def force(self, i: int, t: float) -> float:
+        ph = self.phases[i]
+        tr = t - ph.t0_s
+        if ph.force_steps_N:
+            f = ph.force_N
+            for ts, fs in ph.force_steps_N:
+                if tr >= ts:
+                    f = fs
+            return float(f)
+        f = ph.force_N
+        if ph.force_amp_N and ph.force_freq_hz:
+            f += ph.force_amp_N * math.sin(2 * math.pi * ph.force_freq_hz * tr)
+        return f
+
+    def reference(self, t: float) -> np.ndarray:
+        i = self.phase_index(t)
+        ph = self.phases[i]
+        r = self.ref
+        pos = self.pos[i]
+        if ph.ramp_s > 0 and i > 0 and t - ph.t0_s < ph.ramp_s:
+            s = (t - ph.t0_s) / ph.ramp_s
+            pos = self.pos[i - 1] + s * (pos - self.pos[i - 1])
+        r[R_PC:R_PC + 3] = pos
+        r[R_RC:R_RC + 9] = self.rot[i].reshape(9)
+        r[R_FCMD] = self.force(i, t) if ph.tracking else 0.0
+        r[R_DIR:R_DIR + 3] = self.dirs[i]
+        r[R_TRACK] = 1.0 if ph.tracking else 0.0
+        return r

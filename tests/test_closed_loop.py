@@ -1,0 +1,83 @@
+"""The paper's claims, closed in-process: force tracking into a wall, the
+tank's bounds in discrete time, passivity with the tank and its loss without."""
+import numpy as np
+import pytest
+
+from offboard.config import load_config
+from offboard.control.controller import O_ET
+from offboard.mission import load_scenario
+from offboard.sim import TR_EENV, TR_FN, TR_STORAGE, run_inproc
+from flight_logs.summary import energy_excess
+
+
+def fly(sets=(), scenario="paper-sim"):
+    cfg = load_config(sets=[s for s in sets if not s.startswith("scenario.")])
+    sc = load_scenario(scenario, [s for s in sets if s.startswith("scenario.")])
+    return run_inproc(cfg, sc)
+
+
+def test_a_10_N_command_into_the_wall_gives_10_N_of_true_contact_force():
+    r = fly(["scenario.duration_s=12"])
+    t, fn = r.record.view("t"), r.record.view("truth")[:, TR_FN]
+    late = (t > 10.0) & (t < 12.0)
+    assert abs(fn[late].mean() - 10.0) < 0.1
+    assert np.abs(fn[late] - 10.0).max() < 0.1
+
+
+def test_without_tracking_the_impedance_alone_only_preloads_the_wall():
+    r = fly(["scenario.duration_s=6"])
+    fn = r.record.view("truth")[:, TR_FN]
+    assert 0.3 < fn[-1] < 1.5      # K_t x 5 cm behind the surface = 0.75 N
+
+
+@pytest.mark.parametrize("rate", [100, 250])
+def test_with_the_tank_paper_sim_is_passive_at_100_and_250_Hz(rate):
+    r = fly([f"controller.rate_hz={rate}"])
+    assert r.summary["passivity"]["max_energy_excess_J"] <= 1e-3
+    assert r.summary["passivity"]["active_generation_s"] < 0.1
+
+
+def test_without_the_tank_active_generation_appears_in_the_sinusoid_phase():
+    r = fly(["tank.enabled=false"])
+    assert r.summary["passivity"]["max_energy_excess_J"] > 0.1
+    t = r.record.view("t")
+    tr = r.record.view("truth")
+    ex = energy_excess(tr[:, TR_STORAGE], tr[:, TR_EENV])
+    sin = t >= 14.0
+    assert ex[sin].max() - ex[sin][0] > 0.1   # energy generated while tracking the sinusoid
+
+
+def test_paper_topology_is_passive_too_but_moves_much_more_energy_through_the_tank():
+    wo = fly([])
+    pa = fly(['tank.topology="paper"'])
+    assert pa.summary["passivity"]["max_energy_excess_J"] <= 1e-3
+    swing = lambda r: r.summary["tank"]["max_J"] - r.summary["tank"]["min_J"]  # noqa: E731
+    assert swing(pa) > 5 * swing(wo)
+
+
+HOSTILE = {
+    "20 N into a very soft wall": ["scenario.walls.0.stiffness_N_m=100", "scenario.phases.regulate.force_N=20",
+                                   "scenario.phases.sinusoid.force_N=20"],
+    "a wall that recedes": ["scenario.walls.0.velocity_m_s=[0.03, 0.0, 0.0]"],
+    "contact lost mid-regulation": ["scenario.walls.0.t_off_s=10.0"],
+    "contact lost and regained": ["scenario.walls.0.t_off_s=10.0", "scenario.phases.sinusoid.force_N=4"],
+}
+
+
+@pytest.mark.parametrize("topology", ["wrench-only", "paper"])
+@pytest.mark.parametrize("case", list(HOSTILE))
+def test_tank_stays_within_its_bounds_in_discrete_time_in_hostile_scenarios(case, topology):
+    sets = HOSTILE[case] + [f'tank.topology="{topology}"', "tank.initial_J=20", "tank.max_J=40"]
+    r = fly(sets)
+    E = r.record.view("out")[:, O_ET]
+    assert E.min() >= 5.0 - 1e-9 and E.max() <= 40.0 + 1e-9
+    # saturation may leave energy the tank could not pay (reported, never hidden);
+    # the flight stays passive by the plant's truth
+    assert r.summary["passivity"]["max_energy_excess_J"] <= 1e-3
+
+
+def test_paper_experiment_tracks_the_force_steps_with_a_noisy_100_Hz_state():
+    r = fly([], scenario="paper-experiment")
+    reg = [p for p in r.summary["phases"] if p["name"] == "regulate"][0]
+    assert reg["force_rms_error_N"] <= 0.3
+    assert r.summary["tank"]["min_J"] >= 5.0
