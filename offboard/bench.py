@@ -1,0 +1,98 @@
+"""`hexa bench`: the speed targets, measured as medians in one run.
+
+Benchmarks live here (and in each layer's bench module), never as timed
+assertions in tests: the machine is shared and noisy.
+"""
+from __future__ import annotations
+
+import importlib
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def bench_controller(n: int = 20000) -> dict:
+    """One controller step (spring, damper, observer, tracking, tank and
+    allocation), in contact with tracking on, µs median."""
+    from .config import Config
+    from .mission import Mission, load_scenario
+    from .control.controller import Controller
+    cfg = Config()
+    sc = load_scenario("paper-sim")
+    ctl = Controller(cfg)
+    mis = Mission(sc)
+    x = np.zeros(13)
+    x[0:3] = [0.43, 0.0, -1.626]
+    x[3:7] = [0.985, 0.0, -0.173, 0.0]
+    ref = mis.reference(10.0)
+    for _ in range(200):
+        ctl.step(x, ref)
+    samples = []
+    for _ in range(n):
+        t0 = time.perf_counter_ns()
+        ctl.step(x, ref)
+        samples.append(time.perf_counter_ns() - t0)
+    s = np.array(samples) / 1e3
+    return {"controller_step_median_us": float(np.median(s)), "controller_step_p99_us": float(np.percentile(s, 99))}
+
+
+def bench_inproc(repeats: int = 5) -> dict:
+    """In-process paper-sim (30 s at 250 Hz control, 1 kHz physics)."""
+    from .config import Config
+    from .mission import load_scenario
+    from .sim import run_inproc
+    cfg, sc = Config(), load_scenario("paper-sim")
+    run_inproc(cfg, sc)
+    rtf = [run_inproc(cfg, sc).summary["real_time_factor"] for _ in range(repeats)]
+    return {"inproc_paper_sim_real_time_factor_median": statistics.median(rtf)}
+
+
+def bench_physics(n: int = 20000) -> dict:
+    from .config import Config
+    from .mission import load_scenario, walls_array
+    from sitl.physics.vehicle import Plant
+    cfg = Config()
+    pl = Plant(cfg.vehicle, cfg.sim, walls_array(load_scenario("paper-sim")))
+    pl.reset(np.array([0.0, 0.0, -1.5]), np.eye(3))
+    lam = pl.hover_thrust()
+    pl.advance(lam, 0.001)
+    t0 = time.perf_counter()
+    pl.advance(lam, n * 0.001)
+    return {"physics_step_us": (time.perf_counter() - t0) / n * 1e6}
+
+
+GROUPS = {
+    "controller": bench_controller,
+    "physics": bench_physics,
+    "inproc": bench_inproc,
+    "ulog": "flight_logs.bench_ulog",
+    "recorder": "flight_logs.bench_recorder",
+    "telemetry": "offboard.telemetry.bench",
+    "link": "offboard.bench_link",
+    "sweep": "offboard.bench_sweep",
+}
+
+
+def bench_main(args) -> int:
+    only = set(getattr(args, "only", None) or [])
+    results = {}
+    for name, fn in GROUPS.items():
+        if only and name not in only:
+            continue
+        try:
+            if isinstance(fn, str):
+                fn = importlib.import_module(fn).run
+            r = fn()
+        except ImportError as e:
+            r = {"skipped": str(e)}
+        except Exception as e:  # noqa: BLE001 - one failing group must not hide the others
+            r = {"error": f"{type(e).__name__}: {e}"}
+        results[name] = r
+        for k, v in r.items():
+            print(f"{name:<11} {k:<48} {v:.3f}" if isinstance(v, float) else f"{name:<11} {k:<48} {v}", flush=True)
+    if getattr(args, "json", None):
+        Path(args.json).write_text(json.dumps(results, indent=2) + "\n")
+    return 0

@@ -1,0 +1,58 @@
+"""Orchestration of `hexa sim`: plant + flight computer over the chosen
+transport, with the flight log and telemetry attached as sinks."""
+from __future__ import annotations
+
+import sys
+
+from .config import Config
+from .mission import Scenario
+
+
+def make_sinks(cfg: Config, sc: Scenario, transport: str, quiet: bool):
+    """Flight log and telemetry sinks; each one failing to start is a warning,
+    never a reason not to fly."""
+    sinks, info = [], {}
+    if cfg.log.enabled:
+        try:
+            from flight_logs.recorder import ULogSink
+            sink = ULogSink.for_flight(cfg, sc, transport=transport)
+            sinks.append(sink)
+            info["log_path"] = str(sink.path)
+        except ImportError:
+            pass
+        except Exception as e:  # noqa: BLE001 - logging must never stop a flight
+            print(f"hexa: warning: flight log disabled ({e})", file=sys.stderr)
+    if cfg.telemetry.enabled:
+        try:
+            from .telemetry.sink import TelemetrySink
+            sinks.append(TelemetrySink(cfg, sc))
+        except ImportError:
+            pass
+        except Exception as e:  # noqa: BLE001
+            print(f"hexa: warning: telemetry disabled ({e})", file=sys.stderr)
+    return sinks, info
+
+
+def close_sinks(sinks) -> None:
+    for s in sinks:
+        try:
+            s.close()
+        except Exception as e:  # noqa: BLE001
+            print(f"hexa: warning: {type(s).__name__} did not close cleanly ({e})", file=sys.stderr)
+
+
+def fly_simulation(cfg: Config, sc: Scenario, *, transport: str = "udp", realtime: bool = False,
+                   quiet: bool = False) -> dict:
+    sinks, info = make_sinks(cfg, sc, transport, quiet)
+    try:
+        if transport == "inproc":
+            from .sim import run_inproc
+            result = run_inproc(cfg, sc, sinks=sinks, realtime=realtime)
+        else:
+            from .sim_link import run_sim
+            result = run_sim(cfg, sc, transport=transport, realtime=realtime, sinks=sinks)
+    finally:
+        close_sinks(sinks)
+    summary = dict(result.summary)
+    summary.update(info)
+    return summary
