@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from offboard._jit import njit
 
 # wall row layout
@@ -31,48 +29,32 @@ V_SLIP = 0.01  # m/s, friction regularisation
 
 
 @njit
-def point_contact(p_c, v_c, n, p_plane, v_plane, k, c, mu, out_f):
-    """Force (N, inertial) on a point at ``p_c`` moving at ``v_c`` against one
-    plane; returns the normal force magnitude (>= 0)."""
-    d = 0.0
-    dd = 0.0
-    for i in range(3):
-        d += (p_plane[i] - p_c[i]) * n[i]
-        dd += (v_plane[i] - v_c[i]) * n[i]
-    out_f[:] = 0.0
+def contact_force(px, py, pz, vx, vy, vz, row, t, out, o):
+    """Force (N, NED) of one plane (a W_* row) on a contact point at p moving
+    at v: added to out[o:o+3]; returns the normal force f_n >= 0."""
+    if t < row[W_TON] or t >= row[W_TOFF]:
+        return 0.0
+    dt = t - row[W_TON]
+    nx, ny, nz = row[W_N], row[W_N + 1], row[W_N + 2]
+    wvx, wvy, wvz = row[W_V], row[W_V + 1], row[W_V + 2]
+    d = (row[W_P] + wvx * dt - px) * nx + (row[W_P + 1] + wvy * dt - py) * ny + (row[W_P + 2] + wvz * dt - pz) * nz
     if d <= 0.0:
         return 0.0
-    fn = k * d + c * dd
+    rvx, rvy, rvz = vx - wvx, vy - wvy, vz - wvz
+    vn = rvx * nx + rvy * ny + rvz * nz
+    fn = row[W_K] * d - row[W_C] * vn
     if fn <= 0.0:
         return 0.0
-    for i in range(3):
-        out_f[i] = fn * n[i]
+    fx, fy, fz = fn * nx, fn * ny, fn * nz
+    mu = row[W_MU]
     if mu > 0.0:
-        # tangential slip velocity
-        vr = v_c - v_plane
-        vn = vr[0] * n[0] + vr[1] * n[1] + vr[2] * n[2]
-        vt = vr - vn * n
-        s = math.sqrt(vt[0] ** 2 + vt[1] ** 2 + vt[2] ** 2)
-        scale = mu * fn / max(s, V_SLIP)
-        for i in range(3):
-            out_f[i] -= scale * vt[i]
+        tx, ty, tz = rvx - vn * nx, rvy - vn * ny, rvz - vn * nz
+        sl = math.sqrt(tx * tx + ty * ty + tz * tz)
+        sc = mu * fn / max(sl, V_SLIP)
+        fx -= sc * tx
+        fy -= sc * ty
+        fz -= sc * tz
+    out[o] += fx
+    out[o + 1] += fy
+    out[o + 2] += fz
     return fn
-
-
-@njit
-def walls_force(t, p_c, v_c, walls, fn_out, f_out):
-    """Sum of all walls' forces on a contact point; per-wall normal force in
-    ``fn_out``."""
-    f_out[:] = 0.0
-    fw = np.empty(3)
-    for w in range(walls.shape[0]):
-        row = walls[w]
-        if t < row[W_TON] or t >= row[W_TOFF]:
-            fn_out[w] = 0.0
-            continue
-        dt = t - row[W_TON]
-        pp = row[W_P:W_P + 3] + row[W_V:W_V + 3] * dt
-        fn_out[w] = point_contact(p_c, v_c, row[W_N:W_N + 3], pp, row[W_V:W_V + 3],
-                                  row[W_K], row[W_C], row[W_MU], fw)
-        for i in range(3):
-            f_out[i] += fw[i]

@@ -15,8 +15,8 @@ import math
 import numpy as np
 
 from offboard._jit import njit
-from offboard.geometry import cross, hat, mm, mv, mtv, so3_exp
-from .contact import walls_force, point_contact
+from offboard.geometry import mv
+from .contact import W_SIZE, contact_force
 
 X_P = 0
 X_V = 3
@@ -46,143 +46,226 @@ T_FGND = 11   # total ground normal force, N
 T_SIZE = 12
 
 
+# Scratch layout for one derivative evaluation (no allocation in the loop:
+# this runs 4x per physics step, thousands of times per simulated second)
+D_A = 0       # 3 linear acceleration, NED
+D_WD = 3      # 3 angular acceleration, FRD
+D_PENV = 6    # environment power, W
+D_SIZE = 7
+
+
 @njit
-def _dexpinv(th, w):
+def _deriv(t, p, v, R, w, Wr, q, J, J_inv, r_tip, feet, walls, ground, d, truth, write_truth):
+    """Accelerations and environment power for one state (writes d)."""
+    m = q[Q_MASS]
+    fbx, fby, fbz = Wr[3], Wr[4], Wr[5]
+    tx_, ty_, tz_ = Wr[0], Wr[1], Wr[2]
+    wx, wy, wz = w[0], w[1], w[2]
+    penv = 0.0
+    fsum = np.zeros(3)
+    # contact points: the tool tip against the walls, then the feet on the ground
+    n_pts = 1 + feet.shape[0]
+    fn_tot = 0.0
+    fg_tot = 0.0
+    for k in range(n_pts):
+        if k == 0:
+            rx, ry, rz = r_tip[0], r_tip[1], r_tip[2]
+        else:
+            rx, ry, rz = feet[k - 1, 0], feet[k - 1, 1], feet[k - 1, 2]
+        px = p[0] + R[0, 0] * rx + R[0, 1] * ry + R[0, 2] * rz
+        py = p[1] + R[1, 0] * rx + R[1, 1] * ry + R[1, 2] * rz
+        pz = p[2] + R[2, 0] * rx + R[2, 1] * ry + R[2, 2] * rz
+        if k > 0 and pz < 0.0:
+            continue  # foot above the ground
+        # body-frame velocity of the point: w x r, then to NED
+        cx, cy, cz = wy * rz - wz * ry, wz * rx - wx * rz, wx * ry - wy * rx
+        vx = v[0] + R[0, 0] * cx + R[0, 1] * cy + R[0, 2] * cz
+        vy = v[1] + R[1, 0] * cx + R[1, 1] * cy + R[1, 2] * cz
+        vz = v[2] + R[2, 0] * cx + R[2, 1] * cy + R[2, 2] * cz
+        fsum[0] = 0.0
+        fsum[1] = 0.0
+        fsum[2] = 0.0
+        if k == 0:
+            for wi in range(walls.shape[0]):
+                fn_tot += contact_force(px, py, pz, vx, vy, vz, walls[wi], t, fsum, 0)
+            if write_truth:
+                truth[0] = fsum[0]
+                truth[1] = fsum[1]
+                truth[2] = fsum[2]
+        else:
+            fg_tot += contact_force(px, py, pz, vx, vy, vz, ground, t, fsum, 0)
+        if fsum[0] == 0.0 and fsum[1] == 0.0 and fsum[2] == 0.0:
+            continue
+        penv += fsum[0] * vx + fsum[1] * vy + fsum[2] * vz
+        # to body frame, add force and torque r x f
+        bx = R[0, 0] * fsum[0] + R[1, 0] * fsum[1] + R[2, 0] * fsum[2]
+        by = R[0, 1] * fsum[0] + R[1, 1] * fsum[1] + R[2, 1] * fsum[2]
+        bz = R[0, 2] * fsum[0] + R[1, 2] * fsum[1] + R[2, 2] * fsum[2]
+        fbx += bx
+        fby += by
+        fbz += bz
+        tx_ += ry * bz - rz * by
+        ty_ += rz * bx - rx * bz
+        tz_ += rx * by - ry * bx
+        if k == 0 and write_truth:
+            truth[3] = ry * bz - rz * by
+            truth[4] = rz * bx - rx * bz
+            truth[5] = rx * by - ry * bx
+            truth[6] = bx
+            truth[7] = by
+            truth[8] = bz
+    if write_truth:
+        if fn_tot == 0.0:
+            for i in range(9):
+                truth[i] = 0.0
+        truth[9] = fn_tot
+        truth[10] = penv
+        truth[11] = fg_tot
+    d[0] = (R[0, 0] * fbx + R[0, 1] * fby + R[0, 2] * fbz) / m
+    d[1] = (R[1, 0] * fbx + R[1, 1] * fby + R[1, 2] * fbz) / m
+    d[2] = (R[2, 0] * fbx + R[2, 1] * fby + R[2, 2] * fbz) / m + q[Q_G]
+    jx = J[0, 0] * wx + J[0, 1] * wy + J[0, 2] * wz
+    jy = J[1, 0] * wx + J[1, 1] * wy + J[1, 2] * wz
+    jz = J[2, 0] * wx + J[2, 1] * wy + J[2, 2] * wz
+    ex = tx_ - (wy * jz - wz * jy)
+    ey = ty_ - (wz * jx - wx * jz)
+    ez = tz_ - (wx * jy - wy * jx)
+    d[3] = J_inv[0, 0] * ex + J_inv[0, 1] * ey + J_inv[0, 2] * ez
+    d[4] = J_inv[1, 0] * ex + J_inv[1, 1] * ey + J_inv[1, 2] * ez
+    d[5] = J_inv[2, 0] * ex + J_inv[2, 1] * ey + J_inv[2, 2] * ez
+    d[6] = penv
+
+
+@njit
+def _rot_of(R0, th, out):
+    """out = R0 exp(th^) (Rodrigues), no allocation."""
+    a0, a1, a2 = th[0], th[1], th[2]
+    t2 = a0 * a0 + a1 * a1 + a2 * a2
+    tn = math.sqrt(t2)
+    if tn < 1e-6:
+        A = 1.0 - t2 / 6.0
+        B = 0.5 - t2 / 24.0
+    else:
+        A = math.sin(tn) / tn
+        B = (1.0 - math.cos(tn)) / t2
+    e00 = 1.0 - B * (a1 * a1 + a2 * a2)
+    e11 = 1.0 - B * (a0 * a0 + a2 * a2)
+    e22 = 1.0 - B * (a0 * a0 + a1 * a1)
+    e01 = -A * a2 + B * a0 * a1
+    e10 = A * a2 + B * a0 * a1
+    e02 = A * a1 + B * a0 * a2
+    e20 = -A * a1 + B * a0 * a2
+    e12 = -A * a0 + B * a1 * a2
+    e21 = A * a0 + B * a1 * a2
+    for i in range(3):
+        r0, r1, r2 = R0[i, 0], R0[i, 1], R0[i, 2]
+        out[i, 0] = r0 * e00 + r1 * e10 + r2 * e20
+        out[i, 1] = r0 * e01 + r1 * e11 + r2 * e21
+        out[i, 2] = r0 * e02 + r1 * e12 + r2 * e22
+
+
+@njit
+def _dexpinv_into(th, w, out):
     """theta_dot for R = R0 exp(theta^) with body rate w: dexp^-1_{-theta}(w),
     truncated at the order RKMK4 needs."""
-    c1 = cross(th, w)
-    return w + 0.5 * c1 + (1.0 / 12.0) * cross(th, c1)
-
-
-@njit
-def _deriv(t, p, v, R, w, lam_avg, q, J, J_inv, M, r_tip, feet, walls, fn_w, truth, write_truth):
-    """Time derivatives (p_dot, v_dot, omega_dot) and environment power."""
-    m = q[Q_MASS]
-    Wr = mv(M, lam_avg)                  # rotor wrench, FRD (tau, f)
-    f_body = Wr[3:].copy()
-    tau = Wr[:3].copy()
-    # tool contact with the walls
-    wB = w
-    r_in = mv(R, r_tip)
-    p_tip = p + r_in
-    v_tip = v + mv(R, cross(wB, r_tip))
-    f_tip = np.empty(3)
-    walls_force(t, p_tip, v_tip, walls, fn_w, f_tip)
-    f_tip_b = mtv(R, f_tip)
-    f_body += f_tip_b
-    tau += cross(r_tip, f_tip_b)
-    P_env = f_tip[0] * v_tip[0] + f_tip[1] * v_tip[1] + f_tip[2] * v_tip[2]
-    # ground plane z = 0 (NED: the ground pushes along -z)
-    n_g = np.array([0.0, 0.0, -1.0])
-    z0 = np.zeros(3)
-    f_g = np.empty(3)
-    fg_tot = 0.0
-    for i in range(feet.shape[0]):
-        rf = mv(R, feet[i])
-        pf = p + rf
-        if pf[2] < 0.0:
-            continue
-        vf = v + mv(R, cross(wB, feet[i]))
-        fg_tot += point_contact(pf, vf, n_g, z0, z0, q[Q_GK], q[Q_GC], q[Q_GMU], f_g)
-        fgb = mtv(R, f_g)
-        f_body += fgb
-        tau += cross(feet[i], fgb)
-        P_env += f_g[0] * vf[0] + f_g[1] * vf[1] + f_g[2] * vf[2]
-    a = mv(R, f_body) / m
-    a[2] += q[Q_G]
-    Jw = mv(J, wB)
-    wd = mv(J_inv, tau - cross(wB, Jw))
-    if write_truth:
-        truth[0:3] = f_tip
-        truth[3:6] = cross(r_tip, f_tip_b)
-        truth[6:9] = f_tip_b
-        s = 0.0
-        for k in range(fn_w.shape[0]):
-            s += fn_w[k]
-        truth[9] = s
-        truth[10] = P_env
-        truth[11] = fg_tot
-    return a, wd, P_env
-
-
-@njit
-def plant_step(ps, lam_cmd, h, q, J, J_inv, M, r_tip, feet, walls, truth):
-    """Advance the plant by h seconds with rotor commands lam_cmd (N) held."""
-    t = ps[X_T]
-    p = ps[X_P:X_P + 3].copy()
-    v = ps[X_V:X_V + 3].copy()
-    R0 = ps[X_R:X_R + 9].copy().reshape(3, 3)
-    w = ps[X_W:X_W + 3].copy()
-    lam = ps[X_LAM:X_LAM + 6].copy()
-    lmax = q[Q_LAM_MAX]
-    lc = np.empty(6)
-    for i in range(6):
-        lc[i] = min(lmax, max(0.0, lam_cmd[i]))
-    # exact first-order lag; the step uses the period's mean thrust
-    tau = q[Q_TAU]
-    lam_avg = np.empty(6)
-    if tau > 1e-9:
-        c = math.exp(-h / tau)
-        k = tau / h * (1.0 - c)
-        for i in range(6):
-            lam_avg[i] = lc[i] + (lam[i] - lc[i]) * k
-            lam[i] = lc[i] + (lam[i] - lc[i]) * c
-    else:
-        lam_avg[:] = lc
-        lam[:] = lc
-    fn_w = np.zeros(walls.shape[0])
-    th0 = np.zeros(3)
-    # RKMK4 stages on (p, v, theta, omega, E_env)
-    a1, wd1, e1 = _deriv(t, p, v, R0, w, lam_avg, q, J, J_inv, M, r_tip, feet, walls, fn_w, truth, True)
-    th_d1 = _dexpinv(th0, w)
-    p2 = p + 0.5 * h * v
-    v2 = v + 0.5 * h * a1
-    th2 = 0.5 * h * th_d1
-    w2 = w + 0.5 * h * wd1
-    R2 = mm(R0, so3_exp(th2))
-    a2, wd2, e2 = _deriv(t + 0.5 * h, p2, v2, R2, w2, lam_avg, q, J, J_inv, M, r_tip, feet, walls, fn_w, truth, False)
-    th_d2 = _dexpinv(th2, w2)
-    p3 = p + 0.5 * h * v2
-    v3 = v + 0.5 * h * a2
-    th3 = 0.5 * h * th_d2
-    w3 = w + 0.5 * h * wd2
-    R3 = mm(R0, so3_exp(th3))
-    a3, wd3, e3 = _deriv(t + 0.5 * h, p3, v3, R3, w3, lam_avg, q, J, J_inv, M, r_tip, feet, walls, fn_w, truth, False)
-    th_d3 = _dexpinv(th3, w3)
-    p4 = p + h * v3
-    v4 = v + h * a3
-    th4 = h * th_d3
-    w4 = w + h * wd3
-    R4 = mm(R0, so3_exp(th4))
-    a4, wd4, e4 = _deriv(t + h, p4, v4, R4, w4, lam_avg, q, J, J_inv, M, r_tip, feet, walls, fn_w, truth, False)
-    th_d4 = _dexpinv(th4, w4)
-    s6 = h / 6.0
-    p_n = p + s6 * (v + 2.0 * v2 + 2.0 * v3 + v4)
-    v_n = v + s6 * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
-    th_n = s6 * (th_d1 + 2.0 * th_d2 + 2.0 * th_d3 + th_d4)
-    w_n = w + s6 * (wd1 + 2.0 * wd2 + 2.0 * wd3 + wd4)
-    R_n = mm(R0, so3_exp(th_n))
-    ps[X_P:X_P + 3] = p_n
-    ps[X_V:X_V + 3] = v_n
-    ps[X_R:X_R + 9] = R_n.reshape(9)
-    ps[X_W:X_W + 3] = w_n
-    ps[X_LAM:X_LAM + 6] = lam
-    ps[X_EENV] += s6 * (e1 + 2.0 * e2 + 2.0 * e3 + e4)
-    ps[X_T] = t + h
+    c0 = th[1] * w[2] - th[2] * w[1]
+    c1 = th[2] * w[0] - th[0] * w[2]
+    c2 = th[0] * w[1] - th[1] * w[0]
+    out[0] = w[0] + 0.5 * c0 + (th[1] * c2 - th[2] * c1) / 12.0
+    out[1] = w[1] + 0.5 * c1 + (th[2] * c0 - th[0] * c2) / 12.0
+    out[2] = w[2] + 0.5 * c2 + (th[0] * c1 - th[1] * c0) / 12.0
 
 
 @njit
 def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
     """n physics steps of h with the same held rotor command (one control
-    period under zero-order hold)."""
+    period under zero-order hold), RKMK4 on (p, v, theta, omega, E_env)."""
+    lmax = q[Q_LAM_MAX]
+    lc = np.empty(6)
+    for i in range(6):
+        lc[i] = min(lmax, max(0.0, lam_cmd[i]))
+    tau = q[Q_TAU]
+    if tau > 1e-9:
+        c = math.exp(-h / tau)
+        kk = tau / h * (1.0 - c)
+    else:
+        c = 0.0
+        kk = 0.0
+    ground = np.zeros(W_SIZE)
+    ground[5] = -1.0          # normal up (NED -z); plane through the origin
+    ground[6] = q[Q_GK]
+    ground[7] = q[Q_GC]
+    ground[8] = q[Q_GMU]
+    ground[13] = 1e300
+    R0 = np.empty((3, 3))
+    Rs = np.empty((3, 3))
+    Wr = np.empty(6)
+    lam_avg = np.empty(6)
+    ps_ = np.empty((4, 3))    # stage positions
+    vs = np.empty((4, 3))
+    ths = np.empty((4, 3))
+    ws = np.empty((4, 3))
+    dd = np.empty((4, D_SIZE))
+    thd = np.empty((4, 3))
     for _ in range(n):
-        plant_step(ps, lam_cmd, h, q, J, J_inv, M, r_tip, feet, walls, truth)
+        t = ps[X_T]
+        for i in range(6):
+            lam = ps[X_LAM + i]
+            lam_avg[i] = lc[i] + (lam - lc[i]) * kk      # exact mean of the lag over h
+            ps[X_LAM + i] = lc[i] + (lam - lc[i]) * c
+        for r in range(6):
+            s = 0.0
+            for j in range(6):
+                s += M[r, j] * lam_avg[j]
+            Wr[r] = s
+        for i in range(3):
+            for j in range(3):
+                R0[i, j] = ps[X_R + 3 * i + j]
+            ps_[0, i] = ps[X_P + i]
+            vs[0, i] = ps[X_V + i]
+            ths[0, i] = 0.0
+            ws[0, i] = ps[X_W + i]
+        for st in range(4):
+            if st == 0:
+                Rs[:, :] = R0
+                ts = t
+            else:
+                f = 0.5 * h if st < 3 else h
+                for i in range(3):
+                    ps_[st, i] = ps_[0, i] + f * vs[st - 1, i]
+                    vs[st, i] = vs[0, i] + f * dd[st - 1, D_A + i]
+                    ths[st, i] = f * thd[st - 1, i]
+                    ws[st, i] = ws[0, i] + f * dd[st - 1, D_WD + i]
+                _rot_of(R0, ths[st], Rs)
+                ts = t + f
+            _deriv(ts, ps_[st], vs[st], Rs, ws[st], Wr, q, J, J_inv, r_tip, feet, walls, ground,
+                   dd[st], truth, st == 0)
+            _dexpinv_into(ths[st], ws[st], thd[st])
+        s6 = h / 6.0
+        th = np.empty(3)
+        for i in range(3):
+            ps[X_P + i] += s6 * (vs[0, i] + 2.0 * vs[1, i] + 2.0 * vs[2, i] + vs[3, i])
+            ps[X_V + i] += s6 * (dd[0, D_A + i] + 2.0 * dd[1, D_A + i] + 2.0 * dd[2, D_A + i] + dd[3, D_A + i])
+            th[i] = s6 * (thd[0, i] + 2.0 * thd[1, i] + 2.0 * thd[2, i] + thd[3, i])
+            ps[X_W + i] += s6 * (dd[0, D_WD + i] + 2.0 * dd[1, D_WD + i] + 2.0 * dd[2, D_WD + i] + dd[3, D_WD + i])
+        _rot_of(R0, th, Rs)
+        for i in range(3):
+            for j in range(3):
+                ps[X_R + 3 * i + j] = Rs[i, j]
+        ps[X_EENV] += s6 * (dd[0, D_PENV] + 2.0 * dd[1, D_PENV] + 2.0 * dd[2, D_PENV] + dd[3, D_PENV])
+        ps[X_T] = t + h
     # truth at the end of the period (what a sample at the next tick sees)
-    fn_w = np.zeros(walls.shape[0])
-    R = ps[X_R:X_R + 9].copy().reshape(3, 3)
-    lam = ps[X_LAM:X_LAM + 6].copy()
-    _deriv(ps[X_T], ps[X_P:X_P + 3].copy(), ps[X_V:X_V + 3].copy(), R, ps[X_W:X_W + 3].copy(),
-           lam, q, J, J_inv, M, r_tip, feet, walls, fn_w, truth, True)
+    for i in range(3):
+        for j in range(3):
+            Rs[i, j] = ps[X_R + 3 * i + j]
+    lam_now = ps[X_LAM:X_LAM + 6].copy()
+    for r in range(6):
+        s = 0.0
+        for j in range(6):
+            s += M[r, j] * lam_now[j]
+        Wr[r] = s
+    _deriv(ps[X_T], ps[X_P:X_P + 3], ps[X_V:X_V + 3], Rs, ps[X_W:X_W + 3], Wr, q, J, J_inv,
+           r_tip, feet, walls, ground, dd[0], truth, True)
 
 
 @njit
