@@ -5,6 +5,7 @@ Pure: a scenario + time gives a reference vector, no I/O besides loading.
 """
 from __future__ import annotations
 
+import bisect
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -152,19 +153,21 @@ def walls_array(sc: Scenario) -> np.ndarray:
 
 
 class Mission:
-    """Scenario + time -> reference vector for the controller."""
+    """Scenario + time -> reference vector for the controller (called once per
+    control period: per-phase constants are precomputed)."""
 
     def __init__(self, sc: Scenario):
         self.sc = sc
         self.phases = sc.phases
-        self.t0 = np.array([p.t0_s for p in sc.phases])
+        self.t0 = [p.t0_s for p in sc.phases]
         self.pos = [np.asarray(p.command_position_m, float) for p in sc.phases]
-        self.rot = [euler_to_rot(*np.radians(p.command_rpy_deg)) for p in sc.phases]
+        self.rot9 = [euler_to_rot(*np.radians(p.command_rpy_deg)).reshape(9) for p in sc.phases]
         self.dirs = [np.asarray(p.direction, float) / np.linalg.norm(p.direction) for p in sc.phases]
         self.ref = np.zeros(R_SIZE)
+        self._pos = np.zeros(3)
 
     def phase_index(self, t: float) -> int:
-        return max(0, int(np.searchsorted(self.t0, t, side="right")) - 1)
+        return max(0, bisect.bisect_right(self.t0, t) - 1)
 
     def force(self, i: int, t: float) -> float:
         ph = self.phases[i]
@@ -184,12 +187,13 @@ class Mission:
         i = self.phase_index(t)
         ph = self.phases[i]
         r = self.ref
-        pos = self.pos[i]
         if ph.ramp_s > 0 and i > 0 and t - ph.t0_s < ph.ramp_s:
             s = (t - ph.t0_s) / ph.ramp_s
-            pos = self.pos[i - 1] + s * (pos - self.pos[i - 1])
-        r[R_PC:R_PC + 3] = pos
-        r[R_RC:R_RC + 9] = self.rot[i].reshape(9)
+            p0, p1 = self.pos[i - 1], self.pos[i]
+            r[R_PC:R_PC + 3] = p0 + s * (p1 - p0)
+        else:
+            r[R_PC:R_PC + 3] = self.pos[i]
+        r[R_RC:R_RC + 9] = self.rot9[i]
         r[R_FCMD] = self.force(i, t) if ph.tracking else 0.0
         r[R_DIR:R_DIR + 3] = self.dirs[i]
         r[R_TRACK] = 1.0 if ph.tracking else 0.0

@@ -2,47 +2,114 @@
 hands the offboard computer.  Errors are first-order Gauss-Markov processes
 (a fused estimate is filtered, not white), plus a constant position bias and
 a latency (the state the controller reads is ``latency_s`` old).
+
+One kernel (``sensor_sample``) serves the Python facade used by the MAVLink
+plant and the fused in-process loop, so both see the same sequence.
 """
 from __future__ import annotations
 
 import math
-from collections import deque
 
 import numpy as np
 
-from offboard.geometry import rot_to_quat, so3_exp
+from offboard._jit import njit
+from offboard.geometry import rot_to_quat
+
+# parameter vector
+SP_A = 0          # Gauss-Markov pole exp(-dt / T_c)
+SP_B = 1          # its noise gain sqrt(1 - a^2)
+SP_SIG = 2        # 12: std of pos, vel, att, gyro errors
+SP_BIAS = 14      # 3: position bias
+SP_ON = 17        # errors on
+SP_NDELAY = 18    # latency in samples
+SP_SIZE = 19
+# state vector: err (12), samples seen, ring buffer of (n_delay + 1) x 13
+SS_ERR = 0
+SS_COUNT = 12
+SS_RING = 13
+
+
+def sensor_params(cfg, rate_hz: float) -> np.ndarray:
+    dt = 1.0 / rate_hz
+    p = np.zeros(SP_SIZE)
+    p[SP_A] = math.exp(-dt / cfg.correlation_time_s)
+    p[SP_B] = math.sqrt(1.0 - p[SP_A] ** 2)
+    p[SP_SIG:SP_SIG + 12] = np.repeat([cfg.pos_noise_m, cfg.vel_noise_m_s, cfg.att_noise_rad, cfg.gyro_noise_rad_s], 3)
+    p[SP_BIAS:SP_BIAS + 3] = cfg.pos_bias_m
+    p[SP_ON] = 1.0 if cfg.enabled else 0.0
+    p[SP_NDELAY] = int(round(cfg.latency_s / dt))
+    return p
+
+
+def sensor_state(params: np.ndarray) -> np.ndarray:
+    return np.zeros(SS_RING + (int(params[SP_NDELAY]) + 1) * 13)
+
+
+@njit
+def sensor_sample(ss, sp, noise, pos, vel, R, omega, out):
+    """Fill out (13: pos, quat, vel, omega) with the state the controller reads
+    now; ``noise`` holds 12 standard normal draws (used only when on)."""
+    x = np.empty(13)
+    Rm = np.empty((3, 3))
+    if sp[SP_ON] > 0.5:
+        for i in range(12):
+            ss[SS_ERR + i] = sp[SP_A] * ss[SS_ERR + i] + sp[SP_B] * sp[SP_SIG + i] * noise[i]
+        e = ss[SS_ERR + 6:SS_ERR + 9]
+        # R exp(e^): small attitude error in the body frame (Rodrigues)
+        th2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
+        th = math.sqrt(th2)
+        A = math.sin(th) / th if th > 1e-9 else 1.0
+        B = (1.0 - math.cos(th)) / th2 if th > 1e-9 else 0.5
+        E = np.empty((3, 3))
+        E[0, 0] = 1.0 - B * (e[1] * e[1] + e[2] * e[2])
+        E[1, 1] = 1.0 - B * (e[0] * e[0] + e[2] * e[2])
+        E[2, 2] = 1.0 - B * (e[0] * e[0] + e[1] * e[1])
+        E[0, 1] = -A * e[2] + B * e[0] * e[1]
+        E[1, 0] = A * e[2] + B * e[0] * e[1]
+        E[0, 2] = A * e[1] + B * e[0] * e[2]
+        E[2, 0] = -A * e[1] + B * e[0] * e[2]
+        E[1, 2] = -A * e[0] + B * e[1] * e[2]
+        E[2, 1] = A * e[0] + B * e[1] * e[2]
+        for i in range(3):
+            for j in range(3):
+                Rm[i, j] = R[i, 0] * E[0, j] + R[i, 1] * E[1, j] + R[i, 2] * E[2, j]
+        for i in range(3):
+            x[i] = pos[i] + ss[SS_ERR + i] + sp[SP_BIAS + i]
+            x[7 + i] = vel[i] + ss[SS_ERR + 3 + i]
+            x[10 + i] = omega[i] + ss[SS_ERR + 9 + i]
+    else:
+        for i in range(3):
+            for j in range(3):
+                Rm[i, j] = R[i, j]
+            x[i] = pos[i]
+            x[7 + i] = vel[i]
+            x[10 + i] = omega[i]
+    x[3:7] = rot_to_quat(Rm)
+    nd = int(sp[SP_NDELAY])
+    if nd == 0:
+        out[:] = x
+        return
+    # ring buffer: emit the sample nd periods old (the oldest one at start-up)
+    k = int(ss[SS_COUNT])
+    slot = k % (nd + 1)
+    ss[SS_RING + 13 * slot:SS_RING + 13 * slot + 13] = x
+    old = (k - nd) % (nd + 1) if k >= nd else 0
+    out[:] = ss[SS_RING + 13 * old:SS_RING + 13 * old + 13]
+    ss[SS_COUNT] = k + 1
 
 
 class FusedStateSensor:
     def __init__(self, cfg, rate_hz: float, seed: int):
         self.cfg = cfg
         self.rng = np.random.default_rng(seed)
-        self.dt = 1.0 / rate_hz
-        self.a = math.exp(-self.dt / cfg.correlation_time_s)
-        self.b = math.sqrt(1.0 - self.a * self.a)
-        self.err = np.zeros(12)  # pos, vel, att, gyro
-        self.sig = np.repeat([cfg.pos_noise_m, cfg.vel_noise_m_s, cfg.att_noise_rad, cfg.gyro_noise_rad_s], 3)
-        self.bias = np.asarray(cfg.pos_bias_m, float)
-        self.delay = deque()
-        self.n_delay = int(round(cfg.latency_s / self.dt))
+        self.params = sensor_params(cfg, rate_hz)
+        self.state = sensor_state(self.params)
+        self._zeros = np.zeros(12)
 
     def measure(self, t: float, pos, vel, R, omega) -> np.ndarray:
         """13-vector state (pos, quat, vel, omega) as the controller gets it."""
+        noise = self.rng.standard_normal(12) if self.cfg.enabled else self._zeros
         x = np.empty(13)
-        if self.cfg.enabled:
-            self.err = self.a * self.err + self.b * self.sig * self.rng.standard_normal(12)
-            x[0:3] = pos + self.err[0:3] + self.bias
-            x[3:7] = rot_to_quat(R @ so3_exp(self.err[6:9]))
-            x[7:10] = vel + self.err[3:6]
-            x[10:13] = omega + self.err[9:12]
-        else:
-            x[0:3] = pos
-            x[3:7] = rot_to_quat(np.ascontiguousarray(R))
-            x[7:10] = vel
-            x[10:13] = omega
-        if self.n_delay == 0:
-            return x
-        self.delay.append(x)
-        if len(self.delay) > self.n_delay:
-            return self.delay.popleft()
-        return self.delay[0]
+        sensor_sample(self.state, self.params, noise, np.asarray(pos, float), np.asarray(vel, float),
+                      np.ascontiguousarray(R, dtype=float), np.asarray(omega, float), x)
+        return x
