@@ -25,13 +25,19 @@ W_TON = 12     # wall exists from ...
 W_TOFF = 13    # ... until (s)
 W_SIZE = 14
 
-V_SLIP = 0.01  # m/s, friction regularisation
+V_SLIP = 0.01  # m/s, friction regularisation (at least)
 
 
 @njit
-def contact_force(px, py, pz, vx, vy, vz, row, t, out, o):
+def contact_force(px, py, pz, vx, vy, vz, row, t, out, o, slip_gain):
     """Force (N, NED) of one plane (a W_* row) on a contact point at p moving
-    at v: added to out[o:o+3]; returns the normal force f_n >= 0."""
+    at v: added to out[o:o+3]; returns the normal force f_n >= 0.
+
+    Below the slip speed friction is viscous with coefficient mu f_n / v_slip;
+    ``slip_gain`` = h (1/m + |r|^2/J_min) of the contact point widens v_slip so
+    that this coefficient never makes the explicit integrator unstable
+    (h c / m_eff <= 1): stiff regularised friction would otherwise chatter
+    between sub-steps and create energy numerically."""
     if t < row[W_TON] or t >= row[W_TOFF]:
         return 0.0
     dt = t - row[W_TON]
@@ -50,7 +56,7 @@ def contact_force(px, py, pz, vx, vy, vz, row, t, out, o):
     if mu > 0.0:
         tx, ty, tz = rvx - vn * nx, rvy - vn * ny, rvz - vn * nz
         sl = math.sqrt(tx * tx + ty * ty + tz * tz)
-        sc = mu * fn / max(sl, V_SLIP)
+        sc = mu * fn / max(sl, V_SLIP, mu * fn * slip_gain)
         fx -= sc * tx
         fy -= sc * ty
         fz -= sc * tz

@@ -35,7 +35,8 @@ Q_LAM_MAX = 3
 Q_GK = 4      # ground stiffness per foot
 Q_GC = 5      # ground damping per foot
 Q_GMU = 6     # ground friction
-Q_SIZE = 7
+Q_JMIN_INV = 7  # 1 / smallest principal inertia (friction regularisation)
+Q_SIZE = 8
 
 # truth outputs (the controller never reads these)
 T_FTIP = 0    # 3 contact force on the tool tip, NED, N (from walls)
@@ -55,7 +56,7 @@ D_SIZE = 7
 
 
 @njit
-def _deriv(t, p, v, R, w, Wr, q, J, J_inv, r_tip, feet, walls, ground, d, truth, write_truth):
+def _deriv(t, p, v, R, w, Wr, q, J, J_inv, r_tip, feet, walls, ground, d, truth, write_truth, h):
     """Accelerations and environment power for one state (writes d)."""
     m = q[Q_MASS]
     fbx, fby, fbz = Wr[3], Wr[4], Wr[5]
@@ -85,15 +86,16 @@ def _deriv(t, p, v, R, w, Wr, q, J, J_inv, r_tip, feet, walls, ground, d, truth,
         fsum[0] = 0.0
         fsum[1] = 0.0
         fsum[2] = 0.0
+        slip_gain = h * (1.0 / m + (rx * rx + ry * ry + rz * rz) * q[Q_JMIN_INV])
         if k == 0:
             for wi in range(walls.shape[0]):
-                fn_tot += contact_force(px, py, pz, vx, vy, vz, walls[wi], t, fsum, 0)
+                fn_tot += contact_force(px, py, pz, vx, vy, vz, walls[wi], t, fsum, 0, slip_gain)
             if write_truth:
                 truth[0] = fsum[0]
                 truth[1] = fsum[1]
                 truth[2] = fsum[2]
         else:
-            fg_tot += contact_force(px, py, pz, vx, vy, vz, ground, t, fsum, 0)
+            fg_tot += contact_force(px, py, pz, vx, vy, vz, ground, t, fsum, 0, slip_gain)
         if fsum[0] == 0.0 and fsum[1] == 0.0 and fsum[2] == 0.0:
             continue
         penv += fsum[0] * vx + fsum[1] * vy + fsum[2] * vz
@@ -239,7 +241,7 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
                 _rot_of(R0, ths[st], Rs)
                 ts = t + f
             _deriv(ts, ps_[st], vs[st], Rs, ws[st], Wr, q, J, J_inv, r_tip, feet, walls, ground,
-                   dd[st], truth, st == 0)
+                   dd[st], truth, st == 0, h)
             _dexpinv_into(ths[st], ws[st], thd[st])
         s6 = h / 6.0
         th = np.empty(3)
@@ -265,7 +267,7 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
             s += M[r, j] * lam_now[j]
         Wr[r] = s
     _deriv(ps[X_T], ps[X_P:X_P + 3], ps[X_V:X_V + 3], Rs, ps[X_W:X_W + 3], Wr, q, J, J_inv,
-           r_tip, feet, walls, ground, dd[0], truth, True)
+           r_tip, feet, walls, ground, dd[0], truth, True, h)
 
 
 @njit
@@ -304,6 +306,7 @@ class Plant:
         self.q[Q_GK] = sim.ground_stiffness_N_m
         self.q[Q_GC] = sim.ground_damping_Ns_m
         self.q[Q_GMU] = sim.ground_friction
+        self.q[Q_JMIN_INV] = 1.0 / float(np.min(np.linalg.eigvalsh(self.J)))
         self.h = 1.0 / float(sim.physics_rate_hz)
         self.curve_k = float(vehicle.thrust_curve_k)
         self.ps = np.zeros(X_SIZE)
