@@ -83,7 +83,8 @@ O_E2 = 55         # energy the observer port put in over the last period
 O_REFHELD = 56    # 1 when the tank could not pay a command-frame move
 O_HREF = 57       # energy paid for command-frame moves this step, J
 O_UNBOOKED = 58   # cumulative port energy the tank could not pay, J (0 unless rotors saturate at E^-)
-O_SIZE = 59
+O_TRSCALE = 59    # share of the tracking wrench the rotors could take (1: all)
+O_SIZE = 60
 
 # ---- parameter vector layout (scalars) ------------------------------------
 P_MASS = 0
@@ -109,7 +110,8 @@ P_LAM_MAX = 19
 P_CURVE_K = 20
 P_ET0 = 21
 P_CONTACT_N = 22  # estimated normal force below which the contact counts as lost, N
-P_SIZE = 23
+P_HEADROOM = 23   # share of rotor thrust kept free of the tracking wrench
+P_SIZE = 24
 
 
 @njit
@@ -287,6 +289,7 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
     err = f_cmd - f_est
     W_tr = np.zeros(6)
     integ = cs[S_INTEG]
+    scale = 1.0
     track = ref[R_TRACK] > 0.5
     # Contact supervisor: tracking pushes only against a contact that the
     # estimate shows (ERRATA: track what the contact can support).  When the
@@ -321,7 +324,29 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
             draw = max(pw, pw_port, 0.0) * (Ts + sp[P_TAU_M]) * sp[P_SAFETY]
             alpha = tank_gate(E, alpha, draw, E_min, sp[P_EHYS])
         if alpha > 0.5 or not tank_on:
-            integ = integ_c
+            # Saturation-aware tracking: scale the tracking wrench down to what
+            # the rotors can add on top of the impedance law (allocation is
+            # linear: lambda(s) = lambda_imp + s lambda_tr), and freeze the
+            # integrator while scaled (anti-windup).  Otherwise a force the
+            # rotors cannot deliver saturates them and the vehicle loses its
+            # attitude against the wall.
+            Wimp = W_spr + W_dmp - Wg
+            l_imp = mv(M_inv, Wimp)
+            l_tr = mv(M_inv, W_tr)
+            lo = sp[P_LAM_MIN]
+            hi = sp[P_LAM_MAX] * (1.0 - sp[P_HEADROOM])
+            scale = 1.0
+            for i in range(6):
+                if l_tr[i] > 1e-12:
+                    scale = min(scale, (hi - l_imp[i]) / l_tr[i])
+                elif l_tr[i] < -1e-12:
+                    scale = min(scale, (lo - l_imp[i]) / l_tr[i])
+            scale = max(0.0, scale)
+            if scale < 1.0:
+                for i in range(6):
+                    W_tr[i] *= scale
+            else:
+                integ = integ_c
         else:
             W_tr[:] = 0.0  # port cut: no wrench, integrator frozen
     else:
@@ -390,6 +415,7 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
     out[O_REFHELD] = ref_held
     out[O_HREF] = h_ref
     out[O_UNBOOKED] = cs[S_UNBOOKED]
+    out[O_TRSCALE] = scale
 
 
 # ---------------------------------------------------------------------------
@@ -446,6 +472,7 @@ class Controller:
         sp[P_CURVE_K] = v.thrust_curve_k
         sp[P_ET0] = tk.initial_J
         sp[P_CONTACT_N] = tr.contact_threshold_N
+        sp[P_HEADROOM] = tr.rotor_headroom
         self.sp = sp
         self.state = np.zeros(S_SIZE)
         self.out = np.zeros(O_SIZE)
