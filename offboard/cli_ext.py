@@ -1,7 +1,24 @@
 """Subcommands whose implementation lives in other layers (plant, app,
-logs, telemetry, sweeps): their flags are declared here, the work there."""
+logs, telemetry, sweeps): their flags are declared here or by the layer's
+``add_arguments``; the work happens there, imported only when used."""
 from __future__ import annotations
+
+import importlib
+
+
+def _args_from(module: str, fn: str = "add_arguments"):
+    def add(p):
+        getattr(importlib.import_module(module), fn)(p)
+    return add
 
 
 def add_subcommands(sub, add_config_args, delegate) -> None:
-    pass
+    p = sub.add_parser("dashboard", help="live telemetry in a browser (http://127.0.0.1:8765)")
+    _args_from("offboard.dashboard.server")(p)
+    p.set_defaults(func=delegate("offboard.dashboard.server", "main"))
+
+    p = sub.add_parser("telemetry", help="telemetry tools")
+    tsub = p.add_subparsers(dest="telemetry_cmd", metavar="ACTION", required=True)
+    e = tsub.add_parser("echo", help="print live samples (KEY: hexa/** by default, or a vehicle id)")
+    _args_from("offboard.telemetry.echo")(e)
+    e.set_defaults(func=delegate("offboard.telemetry.echo", "echo_main"))
