@@ -111,6 +111,7 @@ class ControllerConfig:
     damping_translational_Ns_m: list = _fl([10.0, 10.0, 10.0], "N s/m", "K_d linear part, body frame", both(length(3), all_positive))
     damping_rotational_Nms_rad: list = _fl([0.5, 0.5, 0.5], "N m s/rad", "K_d angular part, body frame", both(length(3), all_positive))
     observer_gain_1_s: list = _fl([30.0] * 6, "1/s", "K_o per wrench component (tau, f); time constant 1/K_o", both(length(6), all_positive))
+    state_latency_s: float = _f(0.0, "s", "known age of the fused state; the controller predicts it forward by this much", lambda v: None if 0 <= v <= 0.1 else "must be in [0, 0.1]")
     allocation_weights: list = _fl([10.0, 10.0, 10.0, 1.0, 1.0, 3.0], "1", "priority when rotors saturate: tau_x,y,z, f_x,y,z (FRD)", both(length(6), all_positive))
 
 

@@ -21,7 +21,7 @@ import numpy as np
 
 from .._jit import njit
 from ..airframe import allocate_into, thrust_to_command
-from ..geometry import cross, mtv, mv, quat_to_rot, se3_log
+from ..geometry import cross, mm, mtv, mv, quat_to_rot, se3_log, so3_exp
 from .observer import momentum_drift, observer_energy, observer_port_input, observer_step
 from .spring import spring_energy, spring_wrench
 from .tank import tank_credit, tank_gate
@@ -111,7 +111,8 @@ P_CURVE_K = 20
 P_ET0 = 21
 P_CONTACT_N = 22  # estimated normal force below which the contact counts as lost, N
 P_HEADROOM = 23   # share of rotor thrust kept free of the tracking wrench
-P_SIZE = 24
+P_LATENCY = 24    # age of the fused state, predicted away, s
+P_SIZE = 25
 
 
 @njit
@@ -157,8 +158,16 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
     E_min = sp[P_EMIN]
     E_max = sp[P_EMAX]
 
-    p = x[0:3]
+    p = x[0:3].copy()
     R = quat_to_rot(x[3:7])
+    lat = sp[P_LATENCY]
+    if lat > 0.0:
+        # the fused state is lat seconds old: predict it to now with the
+        # measured twist (constant over lat), so that the delay does not eat
+        # the attitude loop's phase margin
+        for i in range(3):
+            p[i] += x[7 + i] * lat
+        R = mm(R, so3_exp(x[10:13] * lat))
     vb = mtv(R, x[7:10])
     T = np.empty(6)
     T[:3] = x[10:13]
@@ -473,6 +482,7 @@ class Controller:
         sp[P_ET0] = tk.initial_J
         sp[P_CONTACT_N] = tr.contact_threshold_N
         sp[P_HEADROOM] = tr.rotor_headroom
+        sp[P_LATENCY] = c.state_latency_s
         self.sp = sp
         self.state = np.zeros(S_SIZE)
         self.out = np.zeros(O_SIZE)
