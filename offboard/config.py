@@ -150,6 +150,7 @@ class SensorConfig:
     correlation_time_s: float = _f(0.05, "s", "errors are first-order Gauss-Markov (a fused estimate is filtered)", positive)
     pos_bias_m: list = _fl([0.0, 0.0, 0.0], "m", "constant position bias, NED", length(3))
     latency_s: float = _f(0.0, "s", "age of the state when the controller reads it", non_negative)
+    rate_hz: float = _f(0.0, "Hz", "fused-state stream rate (0: every control period); between updates the last estimate is held", non_negative)
 
 
 @dataclass(frozen=True)

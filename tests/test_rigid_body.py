@@ -72,3 +72,13 @@ def test_wall_contact_reports_normal_force_and_environment_power():
     fn = pl.truth[T_FN]
     assert 9.0 < fn < 12.5           # k d + c d_dot ~ 10 + 0.5 N
     assert pl.truth[T_PENV] < 0       # the vehicle pushes energy into the wall
+
+
+def test_fused_state_sensor_holds_samples_of_a_slower_stream_and_delays_by_its_latency():
+    import dataclasses
+    from sitl.physics.sensors import FusedStateSensor
+    cfg = dataclasses.replace(Config().sensor, rate_hz=50.0, latency_s=0.008)
+    s = FusedStateSensor(cfg, rate_hz=250.0, seed=0)
+    out = [s.measure(0, np.array([k * 1.0, 0, 0]), np.zeros(3), np.eye(3), np.zeros(3))[0] for k in range(12)]
+    # a fresh estimate every 5 control periods (50 Hz), arriving 2 periods (8 ms) late
+    assert out == [0.0] * 7 + [5.0] * 5

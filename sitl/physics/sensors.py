@@ -22,11 +22,14 @@ SP_SIG = 2        # 12: std of pos, vel, att, gyro errors
 SP_BIAS = 14      # 3: position bias
 SP_ON = 17        # errors on
 SP_NDELAY = 18    # latency in samples
-SP_SIZE = 19
-# state vector: err (12), samples seen, ring buffer of (n_delay + 1) x 13
+SP_EVERY = 19     # a fresh estimate every this many samples (the stream rate)
+SP_SIZE = 20
+# state vector: err (12), samples seen, calls, last output (13), ring buffer of (n_delay + 1) x 13
 SS_ERR = 0
 SS_COUNT = 12
-SS_RING = 13
+SS_CALLS = 13
+SS_LAST = 14
+SS_RING = 27
 
 
 def sensor_params(cfg, rate_hz: float) -> np.ndarray:
@@ -38,6 +41,7 @@ def sensor_params(cfg, rate_hz: float) -> np.ndarray:
     p[SP_BIAS:SP_BIAS + 3] = cfg.pos_bias_m
     p[SP_ON] = 1.0 if cfg.enabled else 0.0
     p[SP_NDELAY] = int(round(cfg.latency_s / dt))
+    p[SP_EVERY] = max(1, int(round(rate_hz / cfg.rate_hz))) if cfg.rate_hz > 0 else 1
     return p
 
 
@@ -48,8 +52,15 @@ def sensor_state(params: np.ndarray) -> np.ndarray:
 @njit
 def sensor_sample(ss, sp, noise, pos, vel, R, omega, out):
     """Fill out (13: pos, quat, vel, omega) with the state the controller reads
-    now; ``noise`` holds 12 standard normal draws (used only when on)."""
+    now; ``noise`` holds 12 standard normal draws (used only when on).  Between
+    two fresh estimates of a slower stream the last one is held."""
+    calls = int(ss[SS_CALLS])
+    ss[SS_CALLS] = calls + 1
     x = np.empty(13)
+    if calls % int(sp[SP_EVERY]) != 0:
+        x[:] = ss[SS_LAST:SS_LAST + 13]
+        _delay(ss, sp, x, out)
+        return
     Rm = np.empty((3, 3))
     if sp[SP_ON] > 0.5:
         for i in range(12):
@@ -85,11 +96,17 @@ def sensor_sample(ss, sp, noise, pos, vel, R, omega, out):
             x[7 + i] = vel[i]
             x[10 + i] = omega[i]
     x[3:7] = rot_to_quat(Rm)
+    ss[SS_LAST:SS_LAST + 13] = x
+    _delay(ss, sp, x, out)
+
+
+@njit
+def _delay(ss, sp, x, out):
+    """Ring buffer: emit the sample nd periods old (the oldest at start-up)."""
     nd = int(sp[SP_NDELAY])
     if nd == 0:
         out[:] = x
         return
-    # ring buffer: emit the sample nd periods old (the oldest one at start-up)
     k = int(ss[SS_COUNT])
     slot = k % (nd + 1)
     ss[SS_RING + 13 * slot:SS_RING + 13 * slot + 13] = x
