@@ -122,6 +122,7 @@ class TrackingConfig:
     feedforward: bool = _f(True, "", "add the commanded force to the PI output (inside the tank port)")
     max_force_N: float = _f(30.0, "N", "limit of the tracking force", positive)
     integrator_limit_N: float = _f(20.0, "N", "anti-windup clamp of the integrator output", positive)
+    force_slew_N_s: float = _f(20.0, "N/s", "the force command moves at most this fast (bumpless from the estimate when tracking engages)", positive)
     rotor_headroom: float = _f(0.05, "1", "share of each rotor's thrust range the tracking wrench may not use (kept for the impedance law)", lambda v: None if 0 <= v < 0.5 else "must be in [0, 0.5)")
     contact_threshold_N: float = _f(0.3, "N", "estimated normal force below which tracking pauses (contact lost); resumes above twice it", positive)
 

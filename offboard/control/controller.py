@@ -48,7 +48,8 @@ S_RC = 61         # 9  accepted command frame attitude
 S_REFSET = 70     # 1 once a command frame was accepted
 S_UNBOOKED = 71   # J the tank port drew that the tank could not pay (saturation/lag at E^-)
 S_CONTACT = 72    # contact supervisor: 1 while the estimate shows contact
-S_SIZE = 73
+S_FCMD = 73       # slew-limited force command in use, N
+S_SIZE = 74
 
 # ---- reference vector layout ----------------------------------------------
 R_PC = 0          # 3  desired command frame position (NED), m
@@ -84,7 +85,8 @@ O_REFHELD = 56    # 1 when the tank could not pay a command-frame move
 O_HREF = 57       # energy paid for command-frame moves this step, J
 O_UNBOOKED = 58   # cumulative port energy the tank could not pay, J (0 unless rotors saturate at E^-)
 O_TRSCALE = 59    # share of the tracking wrench the rotors could take (1: all)
-O_SIZE = 60
+O_FCMD = 60       # force command in use after the slew limit, N
+O_SIZE = 61
 
 # ---- parameter vector layout (scalars) ------------------------------------
 P_MASS = 0
@@ -112,7 +114,8 @@ P_ET0 = 21
 P_CONTACT_N = 22  # estimated normal force below which the contact counts as lost, N
 P_HEADROOM = 23   # share of rotor thrust kept free of the tracking wrench
 P_LATENCY = 24    # age of the fused state, predicted away, s
-P_SIZE = 25
+P_FSLEW = 25      # force command slew limit, N/s
+P_SIZE = 26
 
 
 @njit
@@ -294,12 +297,21 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
     # -- PI wrench tracking (22) on the normal force, ERRATA sign -----------
     dB = mtv(R, ref[R_DIR:R_DIR + 3])
     f_est = dB[0] * W_hat[3] + dB[1] * W_hat[4] + dB[2] * W_hat[5]
-    f_cmd = ref[R_FCMD]
-    err = f_cmd - f_est
     W_tr = np.zeros(6)
     integ = cs[S_INTEG]
     scale = 1.0
     track = ref[R_TRACK] > 0.5
+    # Bumpless, slew-limited force command: it starts from the force the
+    # estimate shows when tracking engages and moves towards the mission's
+    # command at most P_FSLEW N/s (a 10 N step excites the vehicle-on-wall
+    # resonance: 16 N peaks without it).
+    if track:
+        step = sp[P_FSLEW] * Ts
+        f_cmd = cs[S_FCMD] + min(step, max(-step, ref[R_FCMD] - cs[S_FCMD]))
+    else:
+        f_cmd = f_est
+    cs[S_FCMD] = f_cmd
+    err = f_cmd - f_est
     # Contact supervisor: tracking pushes only against a contact that the
     # estimate shows (ERRATA: track what the contact can support).  When the
     # surface goes away the tracking wrench drops and the integrator resets,
@@ -425,6 +437,7 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
     out[O_HREF] = h_ref
     out[O_UNBOOKED] = cs[S_UNBOOKED]
     out[O_TRSCALE] = scale
+    out[O_FCMD] = f_cmd
 
 
 # ---------------------------------------------------------------------------
@@ -483,6 +496,7 @@ class Controller:
         sp[P_CONTACT_N] = tr.contact_threshold_N
         sp[P_HEADROOM] = tr.rotor_headroom
         sp[P_LATENCY] = c.state_latency_s
+        sp[P_FSLEW] = tr.force_slew_N_s
         self.sp = sp
         self.state = np.zeros(S_SIZE)
         self.out = np.zeros(O_SIZE)
