@@ -1,0 +1,565 @@
+"""The flight recorder: a FlightRecord sink that streams a ULog file.
+
+``ULogSink.on_row(rec, i)`` is called by the flight loop once per control
+period (``run_inproc(..., sinks=[sink])`` or the MAVLink app).  It costs
+~0.1 µs: rows stay in the FlightRecord, and every ``batch_s`` (default
+0.1 s) the pending rows are packed -- every topic of every row, in one
+compiled call (numba) -- into one buffer that the ULog writer's thread
+writes (:mod:`flight_logs.ulog`).  A crash loses at most
+``batch_s + flush_interval_s`` of flight (0.35 s by default).
+
+What a log holds (see :mod:`flight_logs.layout` for every field):
+
+* data, at control rate: ``state``, ``reference``, ``controller_wrench``,
+  ``observer``, ``energy_tank``, ``rotors``; in simulation also the plant's
+  truth ``sim_truth_state|contact|energy|rotors``; ``link_stats`` at the
+  batch rate; logged strings for phase changes and ``sink.log(...)`` events;
+* parameters: the whole effective Config, flattened (``tank.min_J``; lists
+  as ``key_0, key_1...``; bools as int; strings as info);
+* info: ``sys_name``, ``ver_sw`` (git commit), ``ver_sw_release``,
+  ``ver_hw`` (SITL / PX4 offboard), ``time_ref_utc`` (PX4's meaning: local
+  offset from UTC in s; we log 0 and the absolute start in
+  ``start_time_utc``), ``scenario``, ``transport``, ``lockstep``,
+  ``sim_truth``, ``control_rate_hz``, ``phase_names``; the exact config and
+  scenario as TOML (``config_toml``, ``scenario_toml``, info-multiple) so a
+  log can be re-flown and replayed bit for bit; at close ``rows``,
+  ``end_time_s``, ``recorder_wall_time_s``, ``log_closed`` and, if given,
+  the printed summary (``summary_json``) and its ``wall_time_s``.
+
+Timestamps are flight time in µs.  I/O trouble (unwritable dir, full disk)
+gives one warning and the flight goes on; nothing here raises into the loop.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import re
+import time
+from dataclasses import asdict, is_dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from flight_logs import layout, toml_text
+from offboard._jit import njit
+from flight_logs.tlog import TLogWriter
+from flight_logs.ulog import ULogWriter, _info_payload, _msg
+
+__all__ = ["ULogSink", "open_flight_log", "open_tlog", "log_file_name", "config_parameters",
+           "software_version"]
+
+_log = logging.getLogger(__name__)
+
+_NP_TYPES = {"double": "<f8", "float": "<f4", "uint8_t": "u1", "uint32_t": "<u4",
+             "int32_t": "<i4", "uint64_t": "<u8"}
+
+
+# ---------------------------------------------------------------------------
+# naming, version, config as parameters
+
+def log_file_name(scenario_name: str, when: float | None = None) -> str:
+    """``2026-12-12T08-00-00Z_paper-sim.ulg`` (UTC; ':' is not portable in names)."""
+    stamp = time.strftime("%Y-%m-%dT%H-%M-%SZ", time.gmtime(time.time() if when is None else when))
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "-", scenario_name).strip("-.") or "flight"
+    return f"{stamp}_{safe}.ulg"
+
+
+def _reserve(path: Path) -> Path:
+    """``path``, or ``<stem>-1.ulg``... if taken; created empty now (at setup,
+    not in the loop) so two flights started in the same second cannot
+    collide.  If the directory is unusable the name is returned as is: the
+    writer will warn once."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        for k in range(1000):
+            p = path if k == 0 else path.with_name(f"{path.stem}-{k}{path.suffix}")
+            try:
+                os.close(os.open(p, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644))
+                return p
+            except FileExistsError:
+                continue
+    except OSError:
+        pass
+    return path
+
+
+def software_version() -> tuple[str, str]:
+    """(package version, git commit or "") without running git."""
+    try:
+        from importlib.metadata import version
+        ver = version("hexa-interaction")
+    except Exception:
+        ver = "0+unknown"
+    commit = ""
+    try:
+        git = Path(__file__).resolve().parents[1] / ".git"
+        head = (git / "HEAD").read_text().strip()
+        if head.startswith("ref: "):
+            ref = head[5:]
+            p = git / ref
+            if p.is_file():
+                commit = p.read_text().strip()
+            elif (git / "packed-refs").is_file():
+                for line in (git / "packed-refs").read_text().splitlines():
+                    if line.endswith(" " + ref):
+                        commit = line.split()[0]
+        else:
+            commit = head
+    except OSError:
+        pass
+    return ver, commit if re.fullmatch(r"[0-9a-f]{40}", commit or "") else ""
+
+
+def _release_code(ver: str) -> int:
+    """PX4's ver_sw_release: major << 24 | minor << 16 | patch << 8 | type (255 = release)."""
+    nums = [int(x) for x in re.findall(r"\d+", ver)[:3]] + [0, 0, 0]
+    return (nums[0] & 0x7F) << 24 | (nums[1] & 0xFF) << 16 | (nums[2] & 0xFF) << 8 | 255
+
+
+#: config keys whose value is not written to a log (logs get shared)
+REDACTED_KEYS = ("link.signing_key",)
+
+
+def _redacted(cfg):
+    """The config with secrets replaced by "<set>" (nothing the controller reads)."""
+    import dataclasses
+    for key in REDACTED_KEYS:
+        section, _, name = key.partition(".")
+        sub = getattr(cfg, section, None)
+        if sub is not None and getattr(sub, name, ""):
+            cfg = dataclasses.replace(cfg, **{section: dataclasses.replace(sub, **{name: "<set>"})})
+    return cfg
+
+
+def config_parameters(cfg) -> tuple[dict[str, int | float], dict[str, str]]:
+    """The Config as ULog parameters (numbers) and info (strings).
+
+    Dotted keys (``controller.rate_hz``); lists expanded as ``key_0, key_1...``;
+    bools as 0/1.  ULog stores parameters as float32: the exact values are in
+    the ``config_toml`` info."""
+    from offboard.config import flatten, to_dict
+    params: dict[str, int | float] = {}
+    infos: dict[str, str] = {}
+    for key, value in flatten(to_dict(cfg)).items():
+        items = [(f"{key}_{i}", v) for i, v in enumerate(value)] if isinstance(value, (list, tuple)) else [(key, value)]
+        for k, v in items:
+            if isinstance(v, bool):
+                params[k] = int(v)
+            elif isinstance(v, int) and -2**31 <= v < 2**31:
+                params[k] = v
+            elif isinstance(v, float):
+                params[k] = v
+            else:
+                infos[k] = v if isinstance(v, str) else json.dumps(v)
+    return params, infos
+
+
+def _plain(obj):
+    """Dataclasses / tuples -> dicts / lists (for TOML)."""
+    if is_dataclass(obj):
+        obj = asdict(obj)
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    return obj
+
+
+def config_toml(cfg) -> str:
+    return toml_text.dumps(_plain(cfg), "effective configuration of this flight (hexa sim --config accepts it)")
+
+
+def scenario_toml(sc) -> str:
+    return toml_text.dumps(_plain(sc), "effective scenario of this flight (overrides applied)")
+
+
+def open_tlog(path: str | os.PathLike, on_warning: Callable[[str], None] | None = None) -> TLogWriter:
+    """A .tlog writer for the raw MAVLink link: ``tlog.write(packet_bytes)``
+    per packet (received or sent); never raises, warns once on I/O trouble."""
+    return TLogWriter(path, on_warning=on_warning)
+
+
+# ---------------------------------------------------------------------------
+
+class _FlightWriter(ULogWriter):
+    """The ULog writer plus what the recorder needs beyond the public API:
+    a pre-packed batch of records, and info messages in the data section
+    (the end-of-flight facts; pyulog reads them like header info)."""
+
+    def write_packed(self, data: bytes, timestamp_us: int) -> None:
+        self._append(data, timestamp_us)
+
+    def info_late(self, key: str, value, timestamp_us: int, multiple: bool = False) -> None:
+        try:
+            if multiple:
+                text = str(value)
+                for i in range(0, max(1, len(text)), 15000):
+                    self._append(_msg("M", bytes([i > 0]) + _info_payload(key, text[i:i + 15000])), timestamp_us)
+            else:
+                self._append(_msg("I", _info_payload(key, value)), timestamp_us)
+        except (TypeError, ValueError) as e:
+            self._reject(f"info {key!r}", e)
+
+
+# kinds of a packed element
+_K_F8, _K_F4, _K_U1, _K_U4, _K_TS = 0, 1, 2, 3, 4
+_KIND = {"double": _K_F8, "float": _K_F4, "uint8_t": _K_U1, "uint32_t": _K_U4}
+_SRC = {name: k for k, name in enumerate(layout.SOURCES)}
+SIM_TRUTH_COLUMNS = range(layout.SOURCE_WIDTH["truth"])
+SOURCE_REF, SOURCE_OUT = layout.SOURCE_WIDTH["ref"], layout.SOURCE_WIDTH["out"]
+
+
+@njit
+def _pack_rows(raw, a, b, t, phase, x, ref, out, truth, plan):
+    """Fill ``raw[0:b-a]`` (one row bundle per line, headers preset) from
+    FlightRecord rows [a, b).  ``plan``: (src, col, byte offset, kind) per
+    element.  Little-endian byte copies through 1-element views, so fields
+    need no alignment (ULog is packed)."""
+    f8 = np.empty(1, np.float64)
+    f8b = f8.view(np.uint8)
+    f4 = np.empty(1, np.float32)
+    f4b = f4.view(np.uint8)
+    u8 = np.empty(1, np.uint64)
+    u8b = u8.view(np.uint8)
+    u4 = np.empty(1, np.uint32)
+    u4b = u4.view(np.uint8)
+    nt = truth.shape[1]
+    for r in range(b - a):
+        i = a + r
+        line = raw[r]
+        u8[0] = np.uint64(np.rint(t[i] * 1e6))
+        for k in range(plan.shape[0]):
+            src = plan[k, 0]
+            col = plan[k, 1]
+            off = plan[k, 2]
+            kind = plan[k, 3]
+            if kind == 4:
+                for j in range(8):
+                    line[off + j] = u8b[j]
+                continue
+            if src == 0:
+                v = t[i]
+            elif src == 1:
+                v = float(phase[i])
+            elif src == 2:
+                v = x[i, col]
+            elif src == 3:
+                v = ref[i, col]
+            elif src == 4:
+                v = out[i, col]
+            else:
+                v = truth[i, col] if col < nt else np.nan
+            if kind == 0:
+                f8[0] = v
+                for j in range(8):
+                    line[off + j] = f8b[j]
+            elif kind == 1:
+                f4[0] = v
+                for j in range(4):
+                    line[off + j] = f4b[j]
+            elif kind == 2:
+                line[off] = np.uint8(v) if v >= 0.0 and v < 256.0 else np.uint8(0)
+            else:
+                u4[0] = np.uint32(v) if v >= 0.0 and v < 4294967296.0 else np.uint32(0)
+                for j in range(4):
+                    line[off + j] = u4b[j]
+
+
+class _RowPacker:
+    """FlightRecord rows [a, b) -> the bytes of one ULog 'D' message per topic
+    per row, interleaved row by row, in one compiled call per batch."""
+
+    def __init__(self, specs, ulog_topics, capacity: int):
+        self.heads = []        # (offset, header bytes: uint16 size, 'D', uint16 msg_id)
+        plan = []
+        off = 0
+        for spec, topic in zip(specs, ulog_topics):
+            self.heads.append((off, topic._head))
+            off += len(topic._head)
+            plan.append((0, 0, off, _K_TS))
+            off += 8
+            for f in spec.fields:
+                kind = _KIND[f.type]
+                size = np.dtype(_NP_TYPES[f.type]).itemsize
+                for c in f.columns():
+                    plan.append((_SRC[f.src], c, off, kind))
+                    off += size
+        self.itemsize = off
+        self.plan = np.asarray(plan, np.int64)
+        self._alloc(capacity)
+
+    def _alloc(self, capacity: int) -> None:
+        self.raw = np.zeros((capacity, self.itemsize), np.uint8)
+        for off, head in self.heads:
+            self.raw[:, off:off + len(head)] = np.frombuffer(head, np.uint8)
+
+    def warm_up(self) -> None:
+        from offboard.flight import FlightRecord
+        rec = FlightRecord(len(SIM_TRUTH_COLUMNS), capacity=1)
+        rec.append(0.0, 0, np.zeros(13), np.zeros(SOURCE_REF), np.zeros(SOURCE_OUT))
+        self.pack(rec, 0, 1)
+
+    def pack(self, rec, a: int, b: int) -> bytes:
+        n = b - a
+        if n > self.raw.shape[0]:
+            self._alloc(max(n, 2 * self.raw.shape[0]))
+        _pack_rows(self.raw, a, b, rec.t, rec.phase, rec.x, rec.ref, rec.out, rec.truth, self.plan)
+        return self.raw[:n].tobytes()
+
+
+class ULogSink:
+    """Streams a flight into a ULog file; see the module docstring.
+
+    ``path``: the .ulg file (:meth:`for_flight` / :func:`open_flight_log`
+    name it in a log dir).  ``cfg``/``scenario``: what is flown; the
+    scenario's ``[config]`` table is applied on top of ``cfg`` as the flight
+    loop does.  ``sim_truth``: log the FlightRecord's truth columns (``TR_*``)
+    as ``sim_truth_*`` topics; None (default) decides on the first batch
+    (0.1 s): truth is logged if the record has any there (a real flight's
+    truth columns are NaN).  ``link_stats``: a callable returning a mapping
+    (or dataclass/object) with any of ``rate_hz, latency_ms, drops,
+    bad_packets, received, stale``; called on the control thread once per
+    batch.  ``tlog``: also open ``<same name>.tlog`` as :attr:`tlog` for the
+    raw link.  ``rate_hz``: the control rate if the loop overrides
+    ``controller.rate_hz``.  ``batch_s``: packing period (also the link_stats
+    rate); ``flush_interval_s`` and ``max_buffer_bytes``: see
+    :class:`flight_logs.ulog.ULogWriter`.  ``on_warning(message)``: told once
+    per kind of trouble (default: the logging module).
+    """
+
+    def __init__(self, path: str | os.PathLike, cfg, scenario, *, rate_hz: float | None = None,
+                 transport: str = "inproc", lockstep: bool = True, sim_truth: bool | None = None,
+                 link_stats: Callable[[], Any] | None = None, tlog: bool = False,
+                 batch_s: float = 0.1, flush_interval_s: float = 0.25,
+                 max_buffer_bytes: int = 16 << 20, on_warning: Callable[[str], None] | None = None,
+                 sys_name: str = "hexa-interaction", start_time: float | None = None):
+        from offboard.sim import effective_config
+        self.cfg = cfg = _redacted(effective_config(cfg, scenario))
+        self.scenario = scenario
+        self.path = os.fspath(path)
+        self.rate_hz = float(rate_hz or cfg.controller.rate_hz)
+        self.sim_truth = sim_truth      # None until decided
+        self._warn_cb = on_warning if on_warning is not None else _log.warning
+        self._warned: set[str] = set()
+        self._link_stats = link_stats
+        # phase index len(phases): the loop's own exit hold after the scenario
+        self._phase_names = [p.name for p in scenario.phases] + ["exit"]
+        self._batch = max(1, int(round(batch_s * self.rate_hz)))
+        self._rec = None
+        self._a = 0              # first row not yet packed
+        self._next = 0           # pack when a row index reaches this
+        self._last_phase = -1
+        self._last_t_us = 0
+        self._wall0 = self._wall1 = None
+        self._closed = False
+        self._broken = False
+        self.rows = 0
+
+        w = self._writer = _FlightWriter(self.path, start_timestamp_us=0, flush_interval_s=flush_interval_s,
+                                         max_buffer_bytes=max_buffer_bytes, on_warning=self._warn_writer)
+        ver, commit = software_version()
+        start = time.time() if start_time is None else start_time
+        w.add_info("sys_name", sys_name)
+        w.add_info("ver_sw", commit or ver)
+        w.add_info("ver_sw_release", _release_code(ver))
+        w.add_info("sw_version", ver)
+        w.add_info("time_ref_utc", 0)
+        w.add_info("start_time_utc", time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime(start)))
+        w.add_info("start_time_unix_us", int(start * 1e6))
+        w.add_info("hexa_log_format", layout.FORMAT_VERSION)
+        w.add_info("scenario", scenario.name)
+        w.add_info("transport", transport)
+        w.add_info("lockstep", int(bool(lockstep)))
+        w.add_info("control_rate_hz", self.rate_hz)
+        w.add_info("phase_names", json.dumps(self._phase_names[:-1]))
+        if sim_truth is not None:
+            self._truth_infos(w.add_info)
+        w.add_info_multiple("config_toml", config_toml(cfg))
+        w.add_info_multiple("scenario_toml", scenario_toml(scenario))
+        params, infos = config_parameters(cfg)
+        for k, v in params.items():
+            w.add_parameter(k, v)
+        for k, v in infos.items():
+            w.add_info(k, v)
+        # every topic is declared (a declared topic without data costs nothing);
+        # the truth topics get data only if the flight has truth
+        specs = layout.topics(True)
+        topics = [w.add_topic(spec.name, spec.ulog_fields()) for spec in specs]
+        self._link_topic = w.add_topic(layout.LINK_TOPIC.name, layout.LINK_TOPIC.ulog_fields())
+        cap = self._batch + 1
+        self._packers = {True: _RowPacker(specs, topics, cap),
+                         False: _RowPacker(*zip(*[(sp, tp) for sp, tp in zip(specs, topics) if not sp.truth]), cap)}
+        self._packers[True].warm_up()   # compile / load the kernel now, not at the first row
+        self._packer = self._packers[bool(sim_truth)]
+        w.start()
+        self.tlog: TLogWriter | None = None
+        if tlog:
+            self.tlog = open_tlog(Path(self.path).with_suffix(".tlog"), on_warning=self._warn_writer)
+
+    @classmethod
+    def for_flight(cls, cfg, scenario, *, transport: str = "inproc", log_dir: str | os.PathLike | None = None,
+                   tlog: bool | None = None, **kw) -> "ULogSink":
+        """The flight log in ``log_dir`` (default ``cfg.log.dir``), named
+        ``<UTC start>_<scenario>.ulg``; ``tlog`` default ``cfg.log.tlog``.
+        Other keywords go to the constructor (``lockstep``, ``sim_truth``...)."""
+        d = Path(cfg.log.dir if log_dir is None else log_dir)
+        path = _reserve(d / log_file_name(scenario.name))
+        return cls(path, cfg, scenario, transport=transport,
+                   tlog=cfg.log.tlog if tlog is None else tlog, **kw)
+
+    def _truth_infos(self, add) -> None:
+        add("sim_truth", int(bool(self.sim_truth)))
+        add("ver_hw", "SITL" if self.sim_truth else "PX4 offboard")
+
+    # -- warnings -----------------------------------------------------------
+    def _warn_writer(self, message: str) -> None:
+        self._warn("io", f"flight log: {message} (the flight goes on)")
+
+    def _warn(self, kind: str, message: str) -> None:
+        if kind in self._warned:
+            return
+        self._warned.add(kind)
+        try:
+            self._warn_cb(message)
+        except Exception:
+            pass
+
+    # -- control thread -----------------------------------------------------
+    def on_row(self, rec, i: int) -> None:
+        """Row ``i`` of ``rec`` is complete (called once per control period)."""
+        if i < self._next and rec is self._rec:
+            return
+        self._on_row_slow(rec, i)
+
+    def _on_row_slow(self, rec, i: int) -> None:
+        try:
+            if rec is not self._rec:
+                if self._rec is not None:
+                    self._flush_rows()
+                self._rec, self._a = rec, i
+                self._wall0 = time.perf_counter()
+                if i + 1 < self._a + self._batch:
+                    self._next = self._a + self._batch - 1
+                    return
+            self._flush_rows(i + 1)
+        except Exception as e:   # a recorder bug must never stop the control loop
+            self._broken = True
+            self._next = 1 << 62
+            self._warn("bug", f"flight log: recorder failed ({e!r}); logging stopped, the flight goes on")
+
+    def _flush_rows(self, b: int | None = None) -> None:
+        rec = self._rec
+        if rec is None or self._broken:
+            return
+        a = self._a
+        b = rec.n if b is None else min(b, rec.n)
+        if b <= a:
+            return
+        w = self._writer
+        t_last = int(round(float(rec.t[b - 1]) * 1e6))
+        if self.sim_truth is None:
+            tr = rec.truth[a:b]
+            self.sim_truth = bool(tr.size and np.isfinite(tr).any())
+            self._packer = self._packers[self.sim_truth]
+            self._truth_infos(lambda k, v: w.info_late(k, v, t_last))
+        w.write_packed(self._packer.pack(rec, a, b), t_last)
+        ph = rec.phase[a:b]
+        if ph[0] != self._last_phase or ph[-1] != ph[0]:
+            prev = np.r_[self._last_phase, ph[:-1]]
+            names = self._phase_names
+            for j in np.flatnonzero(ph != prev):
+                k = int(ph[j])
+                name = names[k] if 0 <= k < len(names) else f"#{k}"
+                t_us = int(round(float(rec.t[a + j]) * 1e6))
+                w.log("INFO", f"phase {k} {name} at t={t_us / 1e6:.3f} s", t_us)
+            self._last_phase = int(ph[-1])
+        self._last_t_us = t_last
+        w.write(self._link_topic, self._last_t_us, self._link_values())
+        self.rows += b - a
+        self._a = b
+        self._next = b - 1 + self._batch
+        self._wall1 = time.perf_counter()
+
+    def _link_values(self) -> list:
+        stats: Mapping | None = None
+        if self._link_stats is not None:
+            try:
+                s = self._link_stats()
+                stats = s if isinstance(s, Mapping) else (asdict(s) if is_dataclass(s) else vars(s))
+            except Exception as e:
+                self._warn("link", f"flight log: link stats provider failed ({e!r})")
+        stats = stats or {}
+        vals = []
+        for f in layout.LINK_TOPIC.fields:
+            v = stats.get(f.name)
+            try:
+                if f.type == "float":
+                    vals.append(math.nan if v is None else float(v))
+                else:
+                    vals.append(min(max(int(v or 0), 0), 2**32 - 1))
+            except (TypeError, ValueError, OverflowError):
+                vals.append(math.nan if f.type == "float" else 0)
+        return vals
+
+    def log(self, level: int | str, text: str, t_s: float | None = None) -> None:
+        """An event in the log (failsafe, link loss, abort...; phase changes
+        are logged by the sink itself), at flight time ``t_s`` (default: the
+        latest row).  Level: 'ERROR', 'WARNING', 'INFO', 'DEBUG' or a syslog /
+        logging int.  Thread-safe; never raises."""
+        try:
+            if t_s is None:
+                rec = self._rec
+                t_s = float(rec.t[rec.n - 1]) if rec is not None and rec.n else self._last_t_us / 1e6
+            self._writer.log(level, text, int(round(t_s * 1e6)))
+        except Exception as e:   # bad level/time: the writer counts it; anything else is ours
+            self._warn("log", f"flight log: cannot log {text!r} ({e!r})")
+
+    # -- end of flight ------------------------------------------------------
+    def close(self, summary: dict | None = None) -> None:
+        """Write what is pending and close the file (idempotent).  With the
+        flight's ``summary`` (as ``hexa sim`` prints it), its wall time and
+        the summary itself go into the log, so a report can check itself."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._flush_rows()
+        except Exception as e:
+            self._warn("bug", f"flight log: recorder failed at close ({e!r})")
+        w = self._writer
+        ts = self._last_t_us
+        if self._rec is not None and self._rec.n:
+            w.info_late("end_time_s", float(self._rec.t[self._rec.n - 1]) + 1.0 / self.rate_hz, ts)
+        w.info_late("rows", int(self.rows), ts)
+        if self._wall0 is not None and self._wall1 is not None:
+            w.info_late("recorder_wall_time_s", self._wall1 - self._wall0, ts)
+        if summary is not None:
+            if summary.get("wall_time_s") is not None:
+                w.info_late("wall_time_s", float(summary["wall_time_s"]), ts)
+            try:
+                w.info_late("summary_json", json.dumps(summary, allow_nan=True, default=str), ts, multiple=True)
+            except (TypeError, ValueError):
+                pass
+        w.info_late("log_closed", 1, ts)
+        w.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+    @property
+    def stats(self) -> dict:
+        """The ULog writer's counters (records_written/dropped/rejected...)."""
+        return self._writer.stats
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def open_flight_log(cfg, scenario, **kw) -> ULogSink | None:
+    """:meth:`ULogSink.for_flight`, or None when ``cfg.log.enabled`` is false."""
+    return ULogSink.for_flight(cfg, scenario, **kw) if cfg.log.enabled else None

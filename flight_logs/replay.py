@@ -1,0 +1,82 @@
+"""Replay: re-run the controller on what it read in flight and compare.
+
+The controller (:class:`offboard.control.controller.Controller`) is rebuilt
+from the exact config stored in the log and fed, period by period, the
+logged state ``x`` and reference.  For a lockstep simulation the outputs
+must match the logged ones bit for bit (commands are logged as doubles;
+float32 fields are compared after the same float32 rounding the recorder
+applied), since the controller is deterministic.  A difference means the
+flight loop did something else than one controller step per period
+(skipped or repeated steps, a reset, stale state), or a different build
+(compiler, CPU) of the controller.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flight_logs import layout
+from flight_logs.reader import LoggedFlight
+
+_NP = {"double": np.float64, "float": np.float32, "uint8_t": np.uint8}
+
+
+@dataclass
+class FieldDiff:
+    name: str              # topic.field
+    max_abs: float         # max |replayed - logged| over the flight (as logged)
+    n_diff: int            # periods that differ
+    first_t_s: float | None
+
+
+@dataclass
+class ReplayResult:
+    n: int
+    commands: FieldDiff
+    fields: list = field(default_factory=list)   # FieldDiff for every controller output field
+
+    @property
+    def commands_match(self) -> bool:
+        return self.commands.n_diff == 0
+
+    def mismatches(self, tolerance: float = 0.0) -> list[FieldDiff]:
+        return [d for d in self.fields if d.n_diff and not d.max_abs <= tolerance]
+
+
+def replay(flight: LoggedFlight) -> ReplayResult:
+    """Run the controller over the logged inputs; compare every output field."""
+    from offboard.control.controller import Controller, O_SIZE
+
+    rec = flight.record
+    n = rec.n
+    ctl = Controller(flight.cfg, flight.rate_hz)
+    x = np.ascontiguousarray(rec.x[:n])
+    ref = np.ascontiguousarray(rec.ref[:n])
+    out = np.empty((n, O_SIZE))
+    for k in range(n):
+        out[k] = ctl.step(x[k], ref[k])
+    t = rec.t[:n]
+    diffs = []
+    commands = None
+    for spec in layout.ROW_TOPICS:
+        for f in spec.fields:
+            if f.src != "out":
+                continue
+            cols = list(f.columns())
+            with np.errstate(invalid="ignore", over="ignore"):
+                mine = out[:, cols].astype(_NP[f.type]).astype(np.float64)   # as the recorder stored it
+            logged = rec.out[:n, cols]
+            same = (mine == logged) | (np.isnan(mine) & np.isnan(logged))
+            bad = ~np.all(same, axis=1)
+            with np.errstate(invalid="ignore"):
+                err = np.where(same, 0.0, np.abs(mine - logged))
+            nd = int(np.count_nonzero(bad))
+            d = FieldDiff(f"{spec.name}.{f.name}", float(np.nanmax(err, initial=0.0)) if nd else 0.0, nd,
+                          float(t[np.argmax(bad)]) if nd else None)
+            if nd and np.isnan(err).any():
+                d.max_abs = float("nan")
+            diffs.append(d)
+            if spec.name == "rotors" and f.name == "command":
+                commands = d
+    return ReplayResult(n=n, commands=commands, fields=diffs)
