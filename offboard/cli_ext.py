@@ -22,3 +22,7 @@ def add_subcommands(sub, add_config_args, delegate) -> None:
     e = tsub.add_parser("echo", help="print live samples (KEY: hexa/** by default, or a vehicle id)")
     _args_from("offboard.telemetry.echo")(e)
     e.set_defaults(func=delegate("offboard.telemetry.echo", "echo_main"))
+
+    p = sub.add_parser("log", help="flight logs: list, report, replay, export")
+    lsub = p.add_subparsers(dest="log_cmd", metavar="ACTION", required=True)
+    importlib.import_module("flight_logs.cli").add_log_commands(lsub)

@@ -8,14 +8,14 @@ from .config import Config
 from .mission import Scenario
 
 
-def make_sinks(cfg: Config, sc: Scenario, transport: str, quiet: bool):
+def make_sinks(cfg: Config, sc: Scenario, transport: str, realtime: bool):
     """Flight log and telemetry sinks; each one failing to start is a warning,
     never a reason not to fly."""
     sinks, info = [], {}
     if cfg.log.enabled:
         try:
             from flight_logs.recorder import ULogSink
-            sink = ULogSink.for_flight(cfg, sc, transport=transport)
+            sink = ULogSink.for_flight(cfg, sc, transport=transport, lockstep=not realtime)
             sinks.append(sink)
             info["log_path"] = str(sink.path)
         except ImportError:
@@ -33,17 +33,20 @@ def make_sinks(cfg: Config, sc: Scenario, transport: str, quiet: bool):
     return sinks, info
 
 
-def close_sinks(sinks) -> None:
+def close_sinks(sinks, summary=None) -> None:
+    """Close every sink; the flight log also stores the flight's summary."""
+    from flight_logs.recorder import ULogSink
     for s in sinks:
         try:
-            s.close()
+            s.close(summary) if isinstance(s, ULogSink) else s.close()
         except Exception as e:  # noqa: BLE001
             print(f"hexa: warning: {type(s).__name__} did not close cleanly ({e})", file=sys.stderr)
 
 
 def fly_simulation(cfg: Config, sc: Scenario, *, transport: str = "udp", realtime: bool = False,
                    quiet: bool = False) -> dict:
-    sinks, info = make_sinks(cfg, sc, transport, quiet)
+    sinks, info = make_sinks(cfg, sc, transport, realtime)
+    summary = None
     try:
         if transport == "inproc":
             from .sim import run_inproc
@@ -51,8 +54,8 @@ def fly_simulation(cfg: Config, sc: Scenario, *, transport: str = "udp", realtim
         else:
             from .sim_link import run_sim
             result = run_sim(cfg, sc, transport=transport, realtime=realtime, sinks=sinks)
+        summary = dict(result.summary)
+        summary.update(info)
     finally:
-        close_sinks(sinks)
-    summary = dict(result.summary)
-    summary.update(info)
+        close_sinks(sinks, summary)
     return summary
