@@ -50,7 +50,7 @@ def replay(flight: LoggedFlight) -> ReplayResult:
 
     rec = flight.record
     n = rec.n
-    ctl = Controller(flight.cfg, flight.rate_hz)
+    ctl = Controller(flight.cfg, flight.rate_hz, rotors_spinning=not flight.scenario.initial.on_ground)
     x = np.ascontiguousarray(rec.x[:n])
     ref = np.ascontiguousarray(rec.ref[:n])
     out = np.empty((n, O_SIZE))

@@ -138,6 +138,7 @@ class TankConfig:
     eta1: float = _f(0.5, "1", "eta_1: share of the damper's dissipation routed to the tank", lambda v: None if 0 < v <= 1 else "must be in (0, 1]")
     eta2: float = _f(1.0, "1", "eta_2: share of the observer's dissipation routed to the tank (paper topology)", lambda v: None if 0 < v <= 1 else "must be in (0, 1]")
     safety_factor: float = _f(2.0, "1", "predictive gate: the tank must hold this many times the next period's expected draw", lambda v: None if v >= 1 else "must be >= 1")
+    booking_time_constant_s: float = _f(0.3, "s", "the tank port is booked with the fused twist, pulled towards the fused pose with this time constant (noise-robust and drift-free)", positive)
     reference_moves_through_tank: bool = _f(True, "", "moving the command frame is paid by the tank (held when it cannot pay)")
 
 

@@ -59,7 +59,7 @@ class FlightComputer:
         self.cfg = cfg
         self.scenario = scenario
         self.mission = Mission(scenario)
-        self.controller = Controller(cfg, rate_hz)
+        self.controller = Controller(cfg, rate_hz, rotors_spinning=not scenario.initial.on_ground)
         self.Ts = self.controller.Ts
         self.phase = 0
 

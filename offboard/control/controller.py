@@ -49,7 +49,10 @@ S_REFSET = 70     # 1 once a command frame was accepted
 S_UNBOOKED = 71   # J the tank port drew that the tank could not pay (saturation/lag at E^-)
 S_CONTACT = 72    # contact supervisor: 1 while the estimate shows contact
 S_FCMD = 73       # slew-limited force command in use, N
-S_SIZE = 74
+S_ROTIDLE = 74    # 1: the rotors start at rest (landed), 0: at hover thrust
+S_TPREV = 75      # 6  previous body twist (omega, v)
+S_DRIFT = 81      # 6  pose-minus-twist displacement not yet booked
+S_SIZE = 87
 
 # ---- reference vector layout ----------------------------------------------
 R_PC = 0          # 3  desired command frame position (NED), m
@@ -115,7 +118,8 @@ P_CONTACT_N = 22  # estimated normal force below which the contact counts as los
 P_HEADROOM = 23   # share of rotor thrust kept free of the tracking wrench
 P_LATENCY = 24    # age of the fused state, predicted away, s
 P_FSLEW = 25      # force command slew limit, N/s
-P_SIZE = 26
+P_BOOK_TC = 26    # time constant pulling the port's twist-based booking to the pose, s
+P_SIZE = 27
 
 
 @njit
@@ -129,11 +133,12 @@ def _rtr(A, B):
 
 
 @njit
-def controller_reset(cs, sp):
+def controller_reset(cs, sp, rotors_spinning):
     cs[:] = 0.0
     cs[S_ET] = sp[P_ET0]
     cs[S_ALPHA] = 1.0
     cs[S_CONTACT] = 1.0
+    cs[S_ROTIDLE] = 0.0 if rotors_spinning else 1.0
 
 
 @njit
@@ -194,18 +199,36 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
 
     if cs[S_STARTED] < 0.5:
         # First sample: no past period to book; the estimate starts at zero and
-        # the rotors are assumed to hold the vehicle's weight.
+        # the rotor model starts at hover thrust, or at rest for a vehicle that
+        # starts landed (its spin-up is then booked like any other lag).
         P_hat[:] = P
-        hover = mv(M_inv, -Wg)
-        cs[S_LAMDEL:S_LAMDEL + 6] = hover
+        if cs[S_ROTIDLE] > 0.5:
+            cs[S_LAMDEL:S_LAMDEL + 6] = 0.0
+        else:
+            cs[S_LAMDEL:S_LAMDEL + 6] = mv(M_inv, -Wg)
         cs[S_STARTED] = 1.0
     else:
         # -- book the period that just ended ------------------------------
+        # Energy of the held wrenches over the period = wrench x displacement.
+        # The damper's is booked with the pose difference: unbiased (its
+        # wrench is -K_d T, so with twists the twist noise would be credited
+        # as dissipation, a steady drift) and small (the damper wrench is
+        # small whenever the vehicle is still).  The tank port's wrench is
+        # large (10 N, or the whole weight while the rotors spin up), so a
+        # pose error of millimetres would book tens of mJ per period: it is
+        # booked with a complementary displacement -- the twist (trapezoid)
+        # at high frequency, pulled towards the pose difference with time
+        # constant P_BOOK_TC so the booking cannot drift either.
         Rp = cs[S_RPREV:S_RPREV + 9].copy().reshape(3, 3)
-        disp = se3_log(_rtr(Rp, R), mtv(Rp, p - cs[S_PPREV:S_PPREV + 3]))
+        dpose = se3_log(_rtr(Rp, R), mtv(Rp, p - cs[S_PPREV:S_PPREV + 3]))
+        kc = min(1.0, Ts / sp[P_BOOK_TC])
         for i in range(6):
-            D1 -= cs[S_WDMP + i] * disp[i]
-            E1 += cs[S_WPORT + i] * disp[i]
+            D1 -= cs[S_WDMP + i] * dpose[i]
+            dtw = 0.5 * Ts * (cs[S_TPREV + i] + T[i])
+            r = cs[S_DRIFT + i] + dpose[i] - dtw
+            corr = kc * r
+            cs[S_DRIFT + i] = r - corr
+            E1 += cs[S_WPORT + i] * (dtw + corr)
         # -- observer over the period (exact discrete filter) ---------------
         f_mean = cs[S_WCMEAN:S_WCMEAN + 6] + 0.5 * (cs[S_DGPREV:S_DGPREV + 6] + dg)
         omega2 = observer_port_input(P_hat, cs[S_MOMPREV:S_MOMPREV + 6], P, f_mean, Ko, Ts)
@@ -225,6 +248,12 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
                 E_new = floor
             E = E_new
             E, beta = tank_credit(E, D1, sp[P_ETA1], E_max)
+            if E < E_min and D1 < 0.0:
+                # the discrete damper itself injected energy (velocity
+                # reversing within a period) at an empty tank: same rule
+                floor = min(E - D1, E_min)
+                cs[S_UNBOOKED] += floor - E
+                E = floor
             if paper:
                 E, b2 = tank_credit(E, D2, sp[P_ETA2], E_max)
                 beta = min(beta, b2)
@@ -406,9 +435,10 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
 
     # -- remember what the next step books ----------------------------------
     cs[S_PHAT:S_PHAT + 6] = P_hat
+    cs[S_MOMPREV:S_MOMPREV + 6] = P
+    cs[S_TPREV:S_TPREV + 6] = T
     cs[S_PPREV:S_PPREV + 3] = p
     cs[S_RPREV:S_RPREV + 9] = R.reshape(9)
-    cs[S_MOMPREV:S_MOMPREV + 6] = P
     cs[S_WDMP:S_WDMP + 6] = W_dmp
     cs[S_DGPREV:S_DGPREV + 6] = dg
     cs[S_ET] = E
@@ -453,7 +483,7 @@ class Controller:
     copy what you keep).
     """
 
-    def __init__(self, cfg, rate_hz: float | None = None):
+    def __init__(self, cfg, rate_hz: float | None = None, rotors_spinning: bool = True):
         from ..airframe import Airframe
         from .spring import co_stiffness
         from ..config import as_matrix
@@ -497,15 +527,18 @@ class Controller:
         sp[P_HEADROOM] = tr.rotor_headroom
         sp[P_LATENCY] = c.state_latency_s
         sp[P_FSLEW] = tr.force_slew_N_s
+        sp[P_BOOK_TC] = tk.booking_time_constant_s
         self.sp = sp
         self.state = np.zeros(S_SIZE)
         self.out = np.zeros(O_SIZE)
         self.tank_enabled = bool(tk.enabled)
         self.topology = tk.topology
-        self.reset()
+        self.reset(rotors_spinning)
 
-    def reset(self) -> None:
-        controller_reset(self.state, self.sp)
+    def reset(self, rotors_spinning: bool = True) -> None:
+        """Start afresh; ``rotors_spinning`` says whether the rotors hold the
+        vehicle's weight at the first step (False for a vehicle on the ground)."""
+        controller_reset(self.state, self.sp, rotors_spinning)
 
     def step(self, x: np.ndarray, ref: np.ndarray) -> np.ndarray:
         a = self.airframe
