@@ -75,6 +75,7 @@ ROW_TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec("reference", "what the mission asked of the controller", (
         Field("uint8_t", "phase", "phase", 0, 1, "", "mission phase index (names in info 'phase_names')"),
         Field("uint8_t", "tracking", "ref", C.R_TRACK, 1, "", "1: wrench tracking on"),
+        Field("uint8_t", "tare", "ref", C.R_TARE, 1, "", "1: tool free, the force estimate is being tared"),
         Field("double", "force_cmd_N", "ref", C.R_FCMD, 1, "N", "commanded normal force on the surface"),
         Field("double", "direction", "ref", C.R_DIR, 3, "1", "pushing direction into the surface, NED"),
         Field("double", "command_position", "ref", C.R_PC, 3, "m", "desired command frame C position, NED"),

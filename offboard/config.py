@@ -10,9 +10,9 @@ that names the offending key.  The field name carries the unit suffix
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import tomllib
-import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -124,6 +124,9 @@ class TrackingConfig:
     integrator_limit_N: float = _f(20.0, "N", "anti-windup clamp of the integrator output", positive)
     force_slew_N_s: float = _f(20.0, "N/s", "the force command moves at most this fast (bumpless from the estimate when tracking engages)", positive)
     rotor_headroom: float = _f(0.05, "1", "share of each rotor's thrust range the tracking wrench may not use (kept for the impedance law)", lambda v: None if 0 <= v < 0.5 else "must be in [0, 0.5)")
+    tare_time_constant_s: float = _f(1.0, "s", "in phases marked tare = true (tool free, vehicle at rest) the estimate's bias is learnt with this time constant and removed", positive)
+    max_push_speed_m_s: float = _f(0.3, "m/s", "moving faster than this along the pushing direction means the contact is lost", positive)
+    contact_drop_rate_N_s: float = _f(100.0, "N/s", "the estimated normal force falling faster than this means the surface went away", positive)
     contact_threshold_N: float = _f(0.3, "N", "estimated normal force below which tracking pauses (contact lost); resumes above twice it", positive)
 
 
@@ -245,6 +248,12 @@ def _coerce(key: str, value: Any, default: Any):
     return value
 
 
+@functools.lru_cache(maxsize=None)
+def _hints(cls) -> dict:
+    """Resolved field types of a config dataclass (resolving them is slow)."""
+    return typing.get_type_hints(cls)
+
+
 def build(cls, data: dict | None, prefix: str = ""):
     """Build dataclass ``cls`` from a mapping, rejecting unknown keys."""
     data = dict(data or {})
@@ -257,7 +266,7 @@ def build(cls, data: dict | None, prefix: str = ""):
             raise ConfigError(f"{prefix}{key}: unknown key{hint}")
     for name, f in names.items():
         key = f"{prefix}{name}"
-        ftype = f.type if not isinstance(f.type, str) else typing.get_type_hints(cls)[name]
+        ftype = f.type if not isinstance(f.type, str) else _hints(cls)[name]
         if _is_dc(ftype):
             sub = data.get(name, {})
             if not isinstance(sub, dict):
@@ -376,7 +385,7 @@ def describe(cls=Config, prefix: str = "") -> list[tuple[str, Any, str, str]]:
     """(key, default, unit, doc) for every leaf: the reference table in the README."""
     rows = []
     for f in dataclasses.fields(cls):
-        ftype = typing.get_type_hints(cls)[f.name]
+        ftype = _hints(cls)[f.name]
         if _is_dc(ftype):
             rows += describe(ftype, f"{prefix}{f.name}.")
         else:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError, VehicleConfig, _f, _fl, apply_set, build, length, non_negative, positive, read_toml
-from .control.controller import R_DIR, R_FCMD, R_PC, R_RC, R_SIZE, R_TRACK
+from .control.controller import R_DIR, R_FCMD, R_PC, R_RC, R_SIZE, R_TARE, R_TRACK
 from .geometry import euler_to_rot
 
 
@@ -51,6 +51,7 @@ class Phase:
     force_freq_hz: float = _f(0.0, "Hz", "sinusoid frequency", non_negative)
     force_steps_N: list = _fl([], "N", "piecewise-constant force: [[t_rel_s, force_N], ...] (overrides force_N)")
     direction: list = _fl([1.0, 0.0, 0.0], "1", "pushing direction into the surface, NED", unit3)
+    tare: bool = _f(False, "", "the tool is free in this phase: zero the force estimate (learn its bias) while at rest")
 
 
 @dataclass(frozen=True)
@@ -197,4 +198,5 @@ class Mission:
         r[R_FCMD] = self.force(i, t) if ph.tracking else 0.0
         r[R_DIR:R_DIR + 3] = self.dirs[i]
         r[R_TRACK] = 1.0 if ph.tracking else 0.0
+        r[R_TARE] = 1.0 if ph.tare else 0.0
         return r

@@ -52,7 +52,9 @@ S_FCMD = 73       # slew-limited force command in use, N
 S_ROTIDLE = 74    # 1: the rotors start at rest (landed), 0: at hover thrust
 S_TPREV = 75      # 6  previous body twist (omega, v)
 S_DRIFT = 81      # 6  pose-minus-twist displacement not yet booked
-S_SIZE = 87
+S_BIAS = 87       # 3  tared estimate bias, body-frame force, N
+S_FESTPREV = 90   # previous normal force estimate, N
+S_SIZE = 91
 
 # ---- reference vector layout ----------------------------------------------
 R_PC = 0          # 3  desired command frame position (NED), m
@@ -60,7 +62,8 @@ R_RC = 3          # 9  desired command frame attitude (row-major)
 R_FCMD = 12       # commanded normal force on the environment, N
 R_DIR = 13        # 3  pushing direction (into the surface), NED unit vector
 R_TRACK = 16      # 1: wrench tracking on
-R_SIZE = 17
+R_TARE = 17       # 1: the tool is free: learn the estimate's bias (tare)
+R_SIZE = 18
 
 # ---- output vector layout -------------------------------------------------
 O_WC = 0          # 6  commanded control wrench W_c (27)
@@ -79,7 +82,7 @@ O_ALPHA = 47
 O_BETA = 48
 O_D1 = 49         # damper energy dissipated over the last period, J
 O_D2 = 50         # observer energy dissipated over the last period
-O_FEST = 51       # estimated normal force on the environment, N
+O_FEST = 51       # estimated normal force on the environment (tared), N
 O_FERR = 52       # f_cmd - f_est, N
 O_INTEG = 53      # PI integrator output, N
 O_E1 = 54         # energy the tank port (tracking + saturation/lag residual) put in over the last period, J
@@ -119,7 +122,10 @@ P_HEADROOM = 23   # share of rotor thrust kept free of the tracking wrench
 P_LATENCY = 24    # age of the fused state, predicted away, s
 P_FSLEW = 25      # force command slew limit, N/s
 P_BOOK_TC = 26    # time constant pulling the port's twist-based booking to the pose, s
-P_SIZE = 27
+P_TARE_TC = 27    # time constant of the free-flight estimate tare, s
+P_PUSH_V = 28     # speed along the pushing direction that means 'no contact', m/s
+P_DROP = 29       # estimate drop rate that means 'contact lost', N/s
+P_SIZE = 30
 
 
 @njit
@@ -325,7 +331,21 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
 
     # -- PI wrench tracking (22) on the normal force, ERRATA sign -----------
     dB = mtv(R, ref[R_DIR:R_DIR + 3])
-    f_est = dB[0] * W_hat[3] + dB[1] * W_hat[4] + dB[2] * W_hat[5]
+    # Tare (like a force sensor's): in free flight and at rest the estimate
+    # should read zero; what it reads is a model error (mass, a tether, a
+    # trim offset; Remark 2), learnt slowly as a body-frame force bias and
+    # removed.  It is frozen while in contact.  Without it a 15 % mass error
+    # reads ~1 N on a pitched vehicle: phantom contact in free air.
+    # The mission says when the tool is surely free (a phase with tare = true:
+    # the estimate alone cannot tell a 0.8 N preload from a 0.8 N bias).
+    speed2 = vb[0] * vb[0] + vb[1] * vb[1] + vb[2] * vb[2]
+    if ref[R_TARE] > 0.5 and speed2 < 0.01:
+        kb = min(1.0, Ts / sp[P_TARE_TC])
+        for i in range(3):
+            cs[S_BIAS + i] += kb * (W_hat[3 + i] - cs[S_BIAS + i])
+    f_est = 0.0
+    for i in range(3):
+        f_est += dB[i] * (W_hat[3 + i] - cs[S_BIAS + i])
     W_tr = np.zeros(6)
     integ = cs[S_INTEG]
     scale = 1.0
@@ -346,11 +366,21 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
     # surface goes away the tracking wrench drops and the integrator resets,
     # and the impedance alone brings the tool back to C behind the surface;
     # contact counts as regained above twice the threshold (hysteresis).
+    # Pushing into free air shows as speed along the pushing direction before
+    # the estimate can tell: above P_PUSH_V the contact counts as lost too.
     thr = sp[P_CONTACT_N]
+    v_push = 0.0
+    for i in range(3):
+        v_push += dB[i] * vb[i]
+    # A surface that vanishes shows first as the estimate collapsing (at
+    # f / tau_o, ~300 N/s for 10 N) while the PI, chasing it, would push
+    # harder: a drop faster than P_DROP N/s counts as contact lost as well.
+    drop = (cs[S_FESTPREV] - f_est) / Ts
+    cs[S_FESTPREV] = f_est
     if cs[S_CONTACT] > 0.5:
-        if f_est < thr:
+        if f_est < thr or v_push > sp[P_PUSH_V] or drop > sp[P_DROP]:
             cs[S_CONTACT] = 0.0
-    elif f_est > 2.0 * thr:
+    elif f_est > 2.0 * thr and v_push < 0.5 * sp[P_PUSH_V]:
         cs[S_CONTACT] = 1.0
     if track and cs[S_CONTACT] < 0.5:
         track = False
@@ -528,6 +558,9 @@ class Controller:
         sp[P_LATENCY] = c.state_latency_s
         sp[P_FSLEW] = tr.force_slew_N_s
         sp[P_BOOK_TC] = tk.booking_time_constant_s
+        sp[P_TARE_TC] = tr.tare_time_constant_s
+        sp[P_PUSH_V] = tr.max_push_speed_m_s
+        sp[P_DROP] = tr.contact_drop_rate_N_s
         self.sp = sp
         self.state = np.zeros(S_SIZE)
         self.out = np.zeros(O_SIZE)
