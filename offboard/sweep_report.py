@@ -1,0 +1,121 @@
+"""What a sweep found: counts per group (a table) and verdicts over the swept
+parameters (a PNG, matplotlib Agg)."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+VERDICT_COLOURS = {"ok": "#2ca02c", "active": "#d62728", "unstable": "#9467bd",
+                   "tank out": "#ff7f0e", "error": "#000000"}
+
+
+def verdict_label(v: dict) -> str:
+    """One label per run, the worst first."""
+    if "error" in v:
+        return "error"
+    if not v["stable"]:
+        return "unstable"
+    if not v["passive"]:
+        return "active"
+    if not v["tank_ok"]:
+        return "tank out"
+    return "ok"
+
+
+def group_stats(res) -> dict:
+    out = {}
+    for g in res.spec.groups:
+        vs = [v for c, v in zip(res.cases, res.verdicts) if c.group == g]
+        good = [v for v in vs if "error" not in v]
+        ex = [v["max_energy_excess_J"] for v in good]
+        fe = [abs(v["final_force_error_N"]) for v in good if math.isfinite(v["final_force_error_N"])]
+        out[g] = {
+            "runs": len(vs),
+            "ok": sum(v["ok"] for v in vs),
+            "passive": sum(v["passive"] for v in vs),
+            "passive_every_interval": sum(v.get("passive_every_interval", False) for v in vs),
+            "stable": sum(v["stable"] for v in vs),
+            "tank_ok": sum(v["tank_ok"] for v in vs),
+            "errors": len(vs) - len(good),
+            "max_energy_excess_J": max(ex) if ex else None,
+            "max_generation_J": max((v["max_generation_J"] for v in good), default=None),
+            "max_active_generation_s": max((v["active_generation_s"] for v in good), default=None),
+            "median_abs_final_force_error_N": float(np.median(fe)) if fe else None,
+            "p90_abs_final_force_error_N": float(np.percentile(fe, 90)) if fe else None,
+        }
+    return out
+
+
+def format_table(res) -> str:
+    st = group_stats(res)
+    hdr = (f"{'group':<18}{'runs':>6}{'passive':>9}{'stable':>8}{'tank ok':>9}{'all ok':>8}"
+           f"{'max excess J':>14}{'any-interval':>14}{'max gen J':>11}{'|F err| med N':>15}{'p90 N':>8}")
+    lines = [f"sweep {res.spec.name}: {len(res.cases)} runs ({res.spec.mode}, scenario {res.spec.scenario}) "
+             f"in {res.wall_time_s:.1f} s on {res.engine} x{res.workers} "
+             f"({len(res.cases) / max(res.wall_time_s, 1e-9):.1f} runs/s)",
+             "passive: SPEC max_energy_excess_J (from t = 0) within tolerance; any-interval: no generation "
+             "over any [t0, t1] either", "", hdr, "-" * len(hdr)]
+
+    def num(v, fmt):
+        return "-" if v is None else fmt.format(v)
+    for g, s in st.items():
+        tank = num(s["tank_ok"], "{:d}") if g != "no-tank" else "-"
+        lines.append(f"{g:<18}{s['runs']:>6}{s['passive']:>9}{s['stable']:>8}{tank:>9}{s['ok']:>8}"
+                     f"{num(s['max_energy_excess_J'], '{:+.3g}'):>14}"
+                     f"{s['passive_every_interval']:>14}{num(s['max_generation_J'], '{:.3g}'):>11}"
+                     f"{num(s['median_abs_final_force_error_N'], '{:.3f}'):>15}"
+                     f"{num(s['p90_abs_final_force_error_N'], '{:.2f}'):>8}")
+    return "\n".join(lines)
+
+
+def _axis_values(res, name):
+    """Per case the value of a swept parameter (nominal where not applied)."""
+    from .sweep import PARAMS
+    out = []
+    for c in res.cases:
+        v = c.values.get(name)
+        if v is None and name in PARAMS:
+            v = PARAMS[name].nominal
+        out.append(v)
+    return out
+
+
+def plot_verdicts(res, path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    pairs = [p for p in res.spec.plot_pairs if any(q.name in p for q in res.spec.params)] or list(res.spec.plot_pairs)
+    groups = list(res.spec.groups)
+    fig, axes = plt.subplots(len(pairs), len(groups), figsize=(4.2 * len(groups), 3.6 * len(pairs)),
+                             squeeze=False)
+    labels = [verdict_label(v) for v in res.verdicts]
+    for r, (xn, yn) in enumerate(pairs):
+        xs, ys = _axis_values(res, xn), _axis_values(res, yn)
+        for k, g in enumerate(groups):
+            ax = axes[r][k]
+            for lab, col in VERDICT_COLOURS.items():
+                pts = [(x, y) for c, x, y, L in zip(res.cases, xs, ys, labels)
+                       if c.group == g and L == lab and _num(x) and _num(y)]
+                if pts:
+                    a = np.asarray(pts, float)
+                    ax.scatter(a[:, 0], a[:, 1], s=12, c=col, label=f"{lab} ({len(pts)})",
+                               alpha=0.85, edgecolors="none")
+            if "stiffness" in xn:
+                ax.set_xscale("log")
+            if "stiffness" in yn:
+                ax.set_yscale("log")
+            ax.set_xlabel(xn)
+            ax.set_ylabel(yn)
+            if r == 0:
+                ax.set_title(g)
+            ax.legend(fontsize=7, loc="best")
+            ax.grid(alpha=0.3)
+    fig.suptitle(f"sweep {res.spec.name}: verdict per run (scenario {res.spec.scenario})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _num(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)

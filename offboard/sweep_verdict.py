@@ -1,0 +1,217 @@
+"""The verdict of one sweep run, from the physics' truth (the TR_* columns the
+controller never reads) and the summary of SPEC.md.
+
+Four questions, each with a stated bound:
+
+passive
+    ``passivity.max_energy_excess_J <= PASSIVE_ABS_J + PASSIVE_REL * W`` where
+    ``W = int |P_env| dt`` is the energy that crossed the contact port, plus,
+    with a noisy fused state, :func:`noise_booking_bound`.  The
+    excess is ``H_a(t) - H_a(0) - int P_env`` on truth: a passive loop keeps it
+    <= 0, so the bound only has to cover numerical error, not physics:
+    RK4 at 1 kHz conserves energy to ~1e-12 J per step (10^4 steps), the
+    controller books every period from float32 state (ODOMETRY), which over a
+    10 s run leaves a floor of ~1e-6 J (measured: 1.2e-6 J on contact-10s), and
+    the summary's own PASSIVE label uses 1 mJ.  1 mJ is ~10^3 times that floor
+    and ~10^-3 of the 1 J that an active loop typically injects (6 J on
+    paper-sim without tank).  The relative term (1e-6 of the port throughput)
+    covers the integration error of int P_env on stiff walls, where the force
+    changes by k*v*h per physics step; it is 0.1 mJ for 100 J of throughput.
+
+passive_every_interval (reported beside it)
+    the same bound on the largest rise of that excess over *any* interval
+    [t0, t1] (:func:`max_generation`).  Passivity is a statement about every
+    interval; measured from t = 0 only, the energy the approach dissipated
+    (~0.4 J on contact-10s) is a margin that hides later generation.
+
+stable (bounded, not diverging)
+    every truth sample finite; the CoM inside a box of +-BOX_M around the
+    contact point and above GROUND_CLEARANCE_M; the body never upside down
+    (its down axis keeps a positive component along gravity); the contact
+    force below ``F_BOUND_N`` at all times and below ``F_SETTLED_N`` over
+    the last SAT_WINDOW_S; rotor saturation not permanent
+    (in the last SAT_WINDOW_S some period where the rotors delivered the
+    commanded wrench W_c: :func:`allocation_deficit`); the vehicle not
+    running away at the end (speed below V_FINAL_M_S over the last second).
+
+tank within [E^-, E^+]
+    with the tank on, the O_ET column stays in [tank.min_J, tank.max_J] (to
+    1e-9 J); without tank the question does not arise (True).
+
+final contact force error
+    mean of (true normal force - commanded) over the last FINAL_WINDOW_S,
+    reported, not judged (an infeasible force command is an error by design).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from flight_logs.summary import energy_excess
+
+from .airframe import allocation_matrix
+from .control.controller import O_ET, O_LAM, O_SAT, O_WC, O_WTR, R_FCMD, R_TRACK
+from .sim import TR_EENV, TR_FN, TR_PENV, TR_POS, TR_QUAT, TR_STORAGE, TR_VEL, SimResult
+
+PASSIVE_ABS_J = 1e-3      # J
+PASSIVE_REL = 1e-6        # of int |P_env| dt
+BOX_M = 2.0               # m, half-size of the box around the contact point
+GROUND_CLEARANCE_M = 0.2  # m, CoM above the ground plane (feet are 0.12 m below it)
+# Contact force bounds.  Settled: 6 rotors at 16 N push with at most 96 N
+# quasi-statically, so more than F_SETTLED_N over the last SAT_WINDOW_S is a
+# bouncing/hammering cycle, not a push.  Peak: a commanded approach (< 0.5 m/s)
+# of the 1.6 kg vehicle on the stiffest wall (1e5 N/m) peaks at
+# v sqrt(k m) < 200 N; above F_BOUND_N the loop has thrown the vehicle at it.
+F_BOUND_N = 300.0         # N
+F_SETTLED_N = 100.0       # N
+SAT_WINDOW_S = 2.0        # s
+DEFICIT_N = 0.5           # N, allocation force residual that counts as saturated (3 % of the weight)
+DEFICIT_NM = 0.05         # N m, allocation torque residual that counts as saturated
+V_FINAL_M_S = 1.0         # m/s
+FINAL_WINDOW_S = 1.0      # s
+TANK_EPS_J = 1e-9
+
+
+def noise_booking_bound(cfg, out: np.ndarray) -> float:
+    """J: what a noisy fused state can make the tank mis-book.  The tank books
+    each period with the *measured* displacement, so its error is the port
+    wrench times the displacement error; a fused pose error is bounded (it
+    does not accumulate), so the booking error is bounded by
+    |F_port| (|dp| + |r_tip| |dtheta|) with the pose error swing taken as
+    2 x 3 sigma per axis (sqrt 3 over three axes).  0 for a perfect state."""
+    sen = cfg.sensor
+    if not sen.enabled:
+        return 0.0
+    f_port = float(np.max(np.linalg.norm(out[:, O_WTR + 3:O_WTR + 6], axis=1))) if len(out) else 0.0
+    r_tip = float(np.linalg.norm(cfg.vehicle.tool_offset_m))
+    swing = 2.0 * 3.0 * math.sqrt(3.0) * (sen.pos_noise_m + r_tip * sen.att_noise_rad)
+    return f_port * swing
+
+
+def _quat_down_z(q: np.ndarray) -> np.ndarray:
+    """R[2, 2] (body down axis . NED down) for quaternions (w, x, y, z)."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    n = w * w + x * x + y * y + z * z
+    return 1.0 - 2.0 * (x * x + y * y) / n
+
+
+def max_generation(ex: np.ndarray) -> tuple[float, int, int]:
+    """Largest rise of the energy excess over any interval [t0, t1] (J) and
+    where: a passive loop cannot generate energy over *any* interval, not
+    only from t = 0 (where what the approach dissipated is a margin that
+    hides later generation)."""
+    if ex.size == 0 or not np.all(np.isfinite(ex)):
+        return math.inf, 0, 0
+    low = np.minimum.accumulate(ex)
+    rise = ex - low
+    i1 = int(np.argmax(rise))
+    i0 = int(np.argmin(ex[:i1 + 1]))
+    return float(rise[i1]), i0, i1
+
+
+def allocation_deficit(cfg, out: np.ndarray) -> np.ndarray:
+    """Per period: did the rotors miss the commanded wrench W_c (a bound of
+    the allocation was active and cost more than DEFICIT_NM torque or
+    DEFICIT_N force)?  A rotor resting exactly at a bound while W_c is met
+    is not a deficit."""
+    v = cfg.vehicle
+    M = allocation_matrix(math.radians(v.tilt_deg), v.arm_length_m, v.drag_ratio_m, np.asarray(v.spin, float))
+    r = out[:, O_LAM:O_LAM + 6] @ M.T - out[:, O_WC:O_WC + 6]
+    return ((np.linalg.norm(r[:, :3], axis=1) > DEFICIT_NM) | (np.linalg.norm(r[:, 3:], axis=1) > DEFICIT_N)) \
+        & (out[:, O_SAT] != 0.0)
+
+
+def judge(res: SimResult) -> dict:
+    """Verdict and metrics of one run (plain floats/bools: JSON-ready)."""
+    rec, cfg, sc = res.record, res.cfg, res.scenario
+    t = rec.view("t")
+    tr = rec.view("truth")
+    out = rec.view("out")
+    ref = rec.view("ref")
+    Ts = float(t[1] - t[0]) if t.size > 1 else 1.0
+    p0 = np.asarray(sc.walls[sc.contact_wall].point_m, float) if sc.walls else tr[0, TR_POS:TR_POS + 3]
+
+    finite = bool(np.all(np.isfinite(tr)))
+    pos = tr[:, TR_POS:TR_POS + 3]
+    fn = np.nan_to_num(tr[:, TR_FN], nan=np.inf)
+    box_dev = float(np.nanmax(np.abs(pos - p0))) if finite else math.inf
+    min_clear = float(-np.nanmax(pos[:, 2])) if finite else -math.inf
+    down = _quat_down_z(tr[:, TR_QUAT:TR_QUAT + 4]) if finite else np.array([-1.0])
+    f_peak = float(np.max(fn))
+    f_late = float(np.max(fn[t >= t[-1] - SAT_WINDOW_S]))
+    late = t >= t[-1] - SAT_WINDOW_S
+    deficit = allocation_deficit(cfg, out)
+    sat_late = float(np.mean(deficit[late]))
+    fin = t >= t[-1] - FINAL_WINDOW_S
+    speed = np.linalg.norm(tr[fin, TR_VEL:TR_VEL + 3], axis=1)
+    v_final = float(np.max(speed)) if finite else math.inf
+    checks = {
+        "finite": finite,
+        "in_box": finite and box_dev <= BOX_M and min_clear >= GROUND_CLEARANCE_M,
+        "upright": finite and bool(np.min(down) > 0.0),
+        "force_bounded": f_peak <= F_BOUND_N and f_late <= F_SETTLED_N,
+        "saturation_not_permanent": sat_late < 1.0,
+        "not_running_away": v_final <= V_FINAL_M_S,
+    }
+    stable = all(checks.values())
+
+    pa = res.summary["passivity"]
+    throughput = float(np.sum(np.abs(tr[:, TR_PENV])) * Ts)
+    tol = PASSIVE_ABS_J + PASSIVE_REL * throughput + noise_booking_bound(cfg, out)
+    excess = float(pa["max_energy_excess_J"])
+    passive = bool(np.isfinite(excess) and excess <= tol)
+    gen, g0, g1 = max_generation(energy_excess(tr[:, TR_STORAGE], tr[:, TR_EENV]))
+    passive_strict = bool(np.isfinite(gen) and gen <= tol)
+
+    E = out[:, O_ET]
+    tank_on = bool(cfg.tank.enabled)
+    if tank_on:
+        tank_ok = bool(np.all(np.isfinite(E)) and E.min() >= cfg.tank.min_J - TANK_EPS_J
+                       and E.max() <= cfg.tank.max_J + TANK_EPS_J)
+    else:
+        tank_ok = True
+
+    f_cmd = np.where(ref[:, R_TRACK] > 0.5, ref[:, R_FCMD], 0.0)
+    err = tr[fin, TR_FN] - f_cmd[fin]
+    return {
+        "ok": bool(passive and stable and tank_ok),
+        "passive": passive,
+        "stable": stable,
+        "tank_ok": tank_ok,
+        "checks": checks,
+        "passive_every_interval": passive_strict,
+        "max_energy_excess_J": excess,
+        "max_generation_J": gen,
+        "max_generation_t0_s": float(t[g0]),
+        "max_generation_t1_s": float(t[g1]),
+        "passive_tol_J": tol,
+        "active_generation_s": float(pa["active_generation_s"]),
+        "final_energy_excess_J": float(pa["final_energy_excess_J"]),
+        "port_throughput_J": throughput,
+        "tank_min_J": float(np.min(E)),
+        "tank_max_J": float(np.max(E)),
+        "tank_final_J": float(E[-1]),
+        "final_force_error_N": float(np.mean(err)) if finite else math.nan,
+        "final_force_rms_error_N": float(np.sqrt(np.mean(err * err))) if finite else math.nan,
+        "final_force_cmd_N": float(np.mean(f_cmd[fin])),
+        "peak_force_N": f_peak if math.isfinite(f_peak) else math.inf,
+        "late_peak_force_N": f_late if math.isfinite(f_late) else math.inf,
+        "max_box_deviation_m": box_dev,
+        "min_down_axis": float(np.min(down)),
+        "saturated_fraction": float(res.summary["saturation"]["fraction_of_steps"]),
+        "saturated_fraction_late": sat_late,
+        "final_speed_m_s": v_final,
+    }
+
+
+def failed_checks(v: dict) -> list[str]:
+    """Short names of what failed, for tables and file headers."""
+    out = []
+    if not v["passive"]:
+        out.append(f"active (excess {v['max_energy_excess_J']:.3g} J > {v['passive_tol_J']:.3g} J)")
+    if not v["stable"]:
+        out.append("unstable: " + ", ".join(k for k, ok in v["checks"].items() if not ok))
+    if not v["tank_ok"]:
+        out.append(f"tank left [E-, E+] (min {v['tank_min_J']:.3g} J, max {v['tank_max_J']:.3g} J)")
+    return out
