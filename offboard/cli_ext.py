@@ -26,3 +26,7 @@ def add_subcommands(sub, add_config_args, delegate) -> None:
     p = sub.add_parser("log", help="flight logs: list, report, replay, export")
     lsub = p.add_subparsers(dest="log_cmd", metavar="ACTION", required=True)
     importlib.import_module("flight_logs.cli").add_log_commands(lsub)
+
+    p = sub.add_parser("sweep", help="fly a scenario over many passive environments and judge each run")
+    _args_from("offboard.sweep")(p)
+    p.set_defaults(func=delegate("offboard.sweep", "sweep_main"))
