@@ -1,5 +1,5 @@
-"""A small TOML writer for what a log stores as text: the effective config
-and scenario.  Floats are written with ``repr`` so ``tomllib`` reads back the
+"""A small TOML writer: what a log stores as text (the effective config and
+scenario) and the scenario files a sweep saves.  Floats are written with ``repr`` so ``tomllib`` reads back the
 very same doubles (replay is bit-exact only with the exact gains).
 Supports what our config trees hold: str, bool, int, float, (nested) lists,
 tables and arrays of tables.
@@ -17,7 +17,8 @@ def _key(k: str) -> str:
     return k if _BARE.match(k) else json.dumps(k)
 
 
-def _value(v) -> str:
+def value(v) -> str:
+    """One TOML value (also what a ``--set KEY=VALUE`` override takes)."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int):
@@ -32,9 +33,9 @@ def _value(v) -> str:
     if isinstance(v, str):
         return json.dumps(v)   # a JSON string is a valid TOML basic string
     if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_value(x) for x in v) + "]"
+        return "[" + ", ".join(value(x) for x in v) + "]"
     if isinstance(v, dict):
-        return "{" + ", ".join(f"{_key(k)} = {_value(x)}" for k, x in v.items()) + "}"
+        return "{" + ", ".join(f"{_key(k)} = {value(x)}" for k, x in v.items()) + "}"
     raise TypeError(f"cannot write {type(v).__name__} as TOML")
 
 
@@ -45,7 +46,7 @@ def _is_table_array(v) -> bool:
 def _emit(d: dict, path: list[str], out: list[str]) -> None:
     for k, v in d.items():
         if not isinstance(v, dict) and not _is_table_array(v):
-            out.append(f"{_key(k)} = {_value(v)}")
+            out.append(f"{_key(k)} = {value(v)}")
     for k, v in d.items():
         if isinstance(v, dict):
             sub = path + [_key(k)]

@@ -64,8 +64,8 @@ import numpy as np
 from .config import ConfigError, load_config, read_toml, to_dict
 from .geometry import euler_to_rot, rot_to_euler
 from .mission import Scenario, load_scenario
-from .sweep_toml import dumps as toml_dumps
-from .sweep_toml import value as toml_value
+from flight_logs.toml_text import dumps as toml_dumps
+from flight_logs.toml_text import value as toml_value
 
 # ---------------------------------------------------------------------------
 # groups: the controller variants every environment is flown with
