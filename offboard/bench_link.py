@@ -1,0 +1,92 @@
+"""Link benchmarks (numbers, no asserts): ``python -m offboard.bench_link``.
+
+- ``lockstep_rtf``: the full paper-sim flown in lockstep over UDP on
+  loopback (``hexa sim --transport udp``), real-time factor of the flight.
+- ``realtime_250hz``: the plant as a separate process in real time (like a
+  Pixhawk on the other end of the link), the app at 250 Hz; state-in ->
+  command-out latency in the app (from the ODOMETRY leaving the socket to
+  the SET_ACTUATOR_CONTROL_TARGET handed to it), median and p99.
+- ``realtime_1khz``: the same at 1 kHz control: achieved command rate,
+  missed periods, and whether 1 kHz is sustained (>= 99 % of the periods
+  answered: the command for each state back before the plant's next
+  physics step, counted by the plant).
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from .app import APP_COMPID, APP_SYSID, OffboardApp
+from .config import load_config
+from .mavlink.links import MavlinkEndpoint, UdpTransport
+from .mission import load_scenario
+from .sim_link import run_sim
+
+
+def lockstep_rtf(duration_s: float | None = None) -> dict:
+    cfg = load_config()
+    sc = load_scenario("paper-sim", [f"scenario.duration_s={duration_s}"] if duration_s else [])
+    s = run_sim(cfg, sc, "udp").summary
+    return {"sim_time_s": s["sim_time_s"], "wall_time_s": s["wall_time_s"], "real_time_factor": s["real_time_factor"],
+            "app_latency_median_us": s["link"]["latency_us"]["median"]}
+
+
+def realtime(rate_hz: float, duration_s: float) -> dict:
+    """Plant in a subprocess (real time), app here; latency in the app."""
+    sets = [f"controller.rate_hz={rate_hz}", f"scenario.duration_s={duration_s}"]
+    cfg = load_config(None, [sets[0]])
+    sc = load_scenario("paper-sim", [sets[1]])
+    t_app = UdpTransport(("127.0.0.1", 0))
+    port = t_app.local[1]
+    cmd = [sys.executable, "-m", "sitl.runner", "--realtime", "--scenario", "paper-sim", "--offboard-port", str(port),
+           "--offboard-listen-port", "0", "--gcs-port", "0"] + [a for s in sets for a in ("--set", s)]
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    plant = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env, text=True)
+    try:
+        ep = MavlinkEndpoint(t_app, APP_SYSID, APP_COMPID, name=f"udpin://127.0.0.1:{port}")
+        # a shared machine stalls processes for tens of ms: measure through it
+        app = OffboardApp(cfg, sc, ep, heartbeat_timeout_s=30.0, state_timeout_s=1.0)
+        res = asyncio.run(app.run())
+        ep.close()
+    finally:
+        plant.terminate()
+        out, _ = plant.communicate(timeout=10)
+    m = re.search(r"(\d+) of (\d+) offboard periods answered in time, (\d+) real-time overruns", out or "")
+    in_time, n_per, overruns = (int(m.group(1)), int(m.group(2)), int(m.group(3))) if m else (0, 0, -1)
+    lat = res.latency_ns[:res.n_flight] / 1e3
+    t = res.record.view("t")[:res.n_flight]
+    steps = np.round(np.diff(t) / app.Ts).astype(int) if t.size > 1 else np.zeros(0, int)
+    missed = int(np.sum(np.maximum(steps - 1, 0)))
+    periods = int(round(duration_s * rate_hz))
+    return {"rate_hz": rate_hz, "status": res.status, "periods": periods, "answered": int(res.n_flight),
+            "plant_periods_answered_in_time": in_time, "plant_offboard_periods": n_per,
+            "in_time_fraction": in_time / n_per if n_per else 0.0, "plant_overruns": overruns,
+            "missed_periods": missed,
+            "achieved_rate_hz": res.n_flight / (float(t[-1] - t[0]) + app.Ts) if t.size else 0.0,
+            "answered_fraction": res.n_flight / max(1, res.n_flight + missed),
+            "latency_median_us": float(np.median(lat)) if lat.size else None,
+            "latency_p99_us": float(np.percentile(lat, 99)) if lat.size else None,
+            "latency_max_us": float(np.max(lat)) if lat.size else None}
+
+
+def run() -> dict:
+    out = {"lockstep_udp_paper_sim": lockstep_rtf()}
+    out["realtime_250hz"] = realtime(250.0, 10.0)
+    r = realtime(1000.0, 5.0)
+    r["sustained"] = bool(r["status"] == "completed" and r["in_time_fraction"] >= 0.99 and r["missed_periods"] == 0)
+    out["realtime_1khz"] = r
+    out["targets"] = {"lockstep_rtf_min": 30.0, "latency_median_us_max": 200.0, "latency_p99_us_max": 1000.0}
+    return out
+
+
+if __name__ == "__main__":
+    t0 = time.perf_counter()
+    print(json.dumps(run(), indent=2))
+    print(f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr)

@@ -1,0 +1,182 @@
+"""What crosses the MAVLink boundary, as pure functions (no I/O).
+
+One place decides how the 13-float state the controller reads maps to
+ODOMETRY fields and back, so the in-process loop (``offboard.sim``) and the
+real link quantise identically.
+
+ODOMETRY (#331): ``frame_id`` MAV_FRAME_LOCAL_NED for the pose, ``child_frame_id``
+MAV_FRAME_BODY_FRD for the twist -- per the MAVLink spec ``vx, vy, vz`` are in
+the child frame, so the link carries *body* FRD velocity and the receiver
+rotates it back to NED with the quaternion it received (the float32 one:
+sender and receiver use the very same rotation).  Angular rates are body
+FRD, quaternion w, x, y, z body FRD -> NED, position NED: no other conversion.
+
+PX4 custom mode (``custom_mode`` of HEARTBEAT, param2/param3 of
+MAV_CMD_DO_SET_MODE): main mode in bits 16-23, sub mode in bits 24-31.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .._jit import njit
+from ..geometry import quat_is_valid, quat_to_rot
+
+_MAV_FRAME_LOCAL_NED = 1
+
+# ---- PX4 modes -------------------------------------------------------------
+PX4_MAIN_MANUAL = 1
+PX4_MAIN_ALTCTL = 2
+PX4_MAIN_POSCTL = 3
+PX4_MAIN_AUTO = 4
+PX4_MAIN_ACRO = 5
+PX4_MAIN_OFFBOARD = 6
+PX4_MAIN_STABILIZED = 7
+PX4_AUTO_READY = 1
+PX4_AUTO_TAKEOFF = 2
+PX4_AUTO_LOITER = 3
+PX4_AUTO_MISSION = 4
+PX4_AUTO_RTL = 5
+PX4_AUTO_LAND = 6
+
+MODE_NAMES = {
+    (PX4_MAIN_MANUAL, 0): "MANUAL", (PX4_MAIN_ALTCTL, 0): "ALTCTL", (PX4_MAIN_POSCTL, 0): "POSCTL",
+    (PX4_MAIN_ACRO, 0): "ACRO", (PX4_MAIN_OFFBOARD, 0): "OFFBOARD", (PX4_MAIN_STABILIZED, 0): "STABILIZED",
+    (PX4_MAIN_AUTO, PX4_AUTO_READY): "AUTO_READY", (PX4_MAIN_AUTO, PX4_AUTO_TAKEOFF): "AUTO_TAKEOFF",
+    (PX4_MAIN_AUTO, PX4_AUTO_LOITER): "AUTO_LOITER", (PX4_MAIN_AUTO, PX4_AUTO_MISSION): "AUTO_MISSION",
+    (PX4_MAIN_AUTO, PX4_AUTO_RTL): "AUTO_RTL", (PX4_MAIN_AUTO, PX4_AUTO_LAND): "AUTO_LAND",
+}
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    return ((int(main) & 0xFF) << 16) | ((int(sub) & 0xFF) << 24)
+
+
+def px4_mode_of(custom_mode: int) -> tuple[int, int]:
+    """(main, sub) of a PX4 ``custom_mode``."""
+    return (int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    main, sub = px4_mode_of(custom_mode)
+    return MODE_NAMES.get((main, sub if main == PX4_MAIN_AUTO else 0), f"MODE({main},{sub})")
+
+
+# ---- state <-> ODOMETRY ------------------------------------------------------
+@dataclass
+class OdometryFields:
+    """The ODOMETRY fields of one state (SI units, float32 values).
+
+    pos: m, NED · q: w, x, y, z body FRD -> NED · vel_body: m/s, FRD (child
+    frame) · omega: rad/s, FRD."""
+    pos: np.ndarray
+    q: np.ndarray
+    vel_body: np.ndarray
+    omega: np.ndarray
+
+
+@njit
+def encode_odometry(x, out):
+    """out (13): pos, q, vel in FRD body, omega -- each rounded to float32."""
+    for i in range(7):
+        out[i] = np.float32(x[i])
+    R = quat_to_rot(out[3:7])
+    for i in range(3):
+        out[7 + i] = np.float32(R[0, i] * x[7] + R[1, i] * x[8] + R[2, i] * x[9])
+    for i in range(10, 13):
+        out[i] = np.float32(x[i])
+
+
+@njit
+def decode_odometry(f, out):
+    """ODOMETRY fields (pos, q, body vel, omega) -> state with NED velocity."""
+    for i in range(7):
+        out[i] = f[i]
+    R = quat_to_rot(f[3:7])
+    for i in range(3):
+        out[7 + i] = R[i, 0] * f[7] + R[i, 1] * f[8] + R[i, 2] * f[9]
+    for i in range(10, 13):
+        out[i] = f[i]
+
+
+def odometry_fields(x: np.ndarray) -> OdometryFields:
+    """The 13-float state (pos, quat, vel NED, omega) as ODOMETRY carries it."""
+    f = np.empty(13)
+    encode_odometry(np.asarray(x, float), f)
+    return OdometryFields(f[0:3], f[3:7], f[7:10], f[10:13])
+
+
+def state_from_fields(pos, q, vel_body, omega, out: np.ndarray | None = None) -> np.ndarray:
+    """ODOMETRY fields -> the 13-float state the controller reads (vel NED)."""
+    x = np.empty(13) if out is None else out
+    f = np.empty(13)
+    f[0:3] = pos
+    f[3:7] = q
+    f[7:10] = vel_body
+    f[10:13] = omega
+    decode_odometry(f, x)
+    return x
+
+
+def quantize_state(x: np.ndarray) -> np.ndarray:
+    """The state as the receiver of ODOMETRY reconstructs it."""
+    f = np.empty(13)
+    encode_odometry(np.asarray(x, float), f)
+    out = np.empty(13)
+    decode_odometry(f, out)
+    return out
+
+
+_QUAT_TOL = quat_is_valid.__defaults__[0]     # the one tolerance of geometry.quat_is_valid
+
+
+@njit
+def _checked_kernel(f, out, tol, body_twist):
+    """Decode (like decode_odometry) unless a field is NaN/inf or the
+    quaternion's norm is off by more than tol; True when decoded."""
+    for i in range(13):
+        if not math.isfinite(f[i]):
+            return False
+    n = math.sqrt(f[3] * f[3] + f[4] * f[4] + f[5] * f[5] + f[6] * f[6])
+    if abs(n - 1.0) > tol:
+        return False
+    if body_twist:
+        decode_odometry(f, out)
+    else:
+        for i in range(13):
+            out[i] = f[i]
+    return True
+
+
+def checked_state_from_odometry(msg, out: np.ndarray) -> bool:
+    """The control loop's decode: fill ``out`` from a pymavlink ODOMETRY and
+    return True, or return False (``out`` untouched) for NaN/inf fields or
+    a non-unit quaternion -- the verdict of ``geometry.quat_is_valid`` with
+    its tolerance, in one compiled pass."""
+    q = msg.q
+    f = np.array((msg.x, msg.y, msg.z, q[0], q[1], q[2], q[3], msg.vx, msg.vy, msg.vz,
+                  msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+    return _checked_kernel(f, out, _QUAT_TOL, msg.child_frame_id != _MAV_FRAME_LOCAL_NED)
+
+
+def state_from_odometry(msg, out: np.ndarray | None = None) -> np.ndarray:
+    """A pymavlink ODOMETRY message -> 13-float state (vel rotated to NED
+    unless the sender says the twist is in MAV_FRAME_LOCAL_NED already)."""
+    x = np.empty(13) if out is None else out
+    q = msg.q
+    f = np.array((msg.x, msg.y, msg.z, q[0], q[1], q[2], q[3], msg.vx, msg.vy, msg.vz,
+                  msg.rollspeed, msg.pitchspeed, msg.yawspeed))
+    if msg.child_frame_id == _MAV_FRAME_LOCAL_NED:
+        x[:] = f
+    else:
+        decode_odometry(f, x)
+    return x
+
+
+def all_finite(values) -> bool:
+    for v in values:
+        if not math.isfinite(v):
+            return False
+    return True

@@ -1,0 +1,576 @@
+"""MAVLink links: one small interface over UDP and serial (layer 2, I/O).
+
+URLs, as MAVSDK and pymavlink write them:
+
+``udpin://HOST:PORT``    bind HOST:PORT and answer whoever talks to us (``udp://`` too:
+                         MAVSDK's and pymavlink's ``udp`` listens)
+``udpout://HOST:PORT``   bind an ephemeral port and send to HOST:PORT
+``serial:///dev/ttyACM0:921600`` or ``serial:/dev/ttyACM0:921600``  a serial device
+                         (a pseudo-terminal works the same)
+
+A :class:`Transport` moves bytes (``fileno``, ``read``, ``write``); a
+:class:`MavlinkEndpoint` puts the MAVLink 2 codec (pymavlink), signing and
+counters on top and hands every good message to one callback from the
+asyncio loop's reader -- no queue, no task switch on the hot path.  Bad input
+(garbage bytes, bad CRC, unsigned or badly signed packets, unknown ids) is
+counted in :class:`LinkCounters`, logged (rate-limited) and dropped: a
+link never raises for what arrives on it.
+"""
+from __future__ import annotations
+
+import errno
+import struct
+import logging
+import os
+import re
+import socket
+import time
+from collections import Counter
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Callable
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+log = logging.getLogger("hexa.link")
+
+# 2015-01-01T00:00:00Z, the MAVLink signing epoch
+_SIGNING_EPOCH_S = 1420070400
+# unsigned messages a signing endpoint still accepts (what a radio injects)
+_UNSIGNED_OK = frozenset({mavlink2.MAVLINK_MSG_ID_RADIO_STATUS})
+
+
+class LinkError(ValueError):
+    """Bad link URL, device or key: the message is one line."""
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    kind: str            # "udpin" | "udpout" | "serial"
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 921600
+
+    def __str__(self) -> str:
+        if self.kind == "serial":
+            return f"serial:{self.device}:{self.baud}"
+        return f"{self.kind}://{self.host}:{self.port}"
+
+
+_HOSTPORT = re.compile(r"^\[?(?P<host>[^\]]*?)\]?:(?P<port>\d+)$")
+
+
+def parse_url(url: str) -> LinkSpec:
+    """Parse a MAVSDK/pymavlink style link URL (see module doc)."""
+    if not isinstance(url, str) or not url.strip():
+        raise LinkError("link URL: empty")
+    u = url.strip()
+    scheme, sep, rest = u.partition(":")
+    scheme = scheme.lower()
+    if not sep:
+        raise LinkError(f"link URL {url!r}: expected udpin://HOST:PORT, udpout://HOST:PORT or serial:DEVICE[:BAUD]")
+    if scheme == "serial":
+        dev = rest[2:] if rest.startswith("//") else rest
+        baud = 921600
+        m = re.match(r"^(?P<dev>.+?):(?P<baud>\d+)$", dev)
+        if m:
+            dev, baud = m.group("dev"), int(m.group("baud"))
+        if not dev:
+            raise LinkError(f"link URL {url!r}: no serial device")
+        if baud <= 0:
+            raise LinkError(f"link URL {url!r}: baud rate must be > 0")
+        return LinkSpec("serial", device=dev, baud=baud)
+    if scheme in ("udp", "udpin", "udpout"):
+        if not rest.startswith("//"):
+            # pymavlink style "udpin:HOST:PORT"
+            hp = rest
+        else:
+            hp = rest[2:]
+        m = _HOSTPORT.match(hp)
+        if not m:
+            raise LinkError(f"link URL {url!r}: expected {scheme}://HOST:PORT")
+        host, port = m.group("host"), int(m.group("port"))
+        if not 0 <= port <= 65535:
+            raise LinkError(f"link URL {url!r}: port {port} out of range")
+        kind = "udpout" if scheme == "udpout" else "udpin"
+        if kind == "udpout" and (not host or port == 0):
+            raise LinkError(f"link URL {url!r}: udpout needs a host and a port")
+        return LinkSpec(kind, host=host or "0.0.0.0", port=port)
+    raise LinkError(f"link URL {url!r}: unknown scheme {scheme!r} (udpin, udpout, udp, serial)")
+
+
+# ---------------------------------------------------------------------------
+# transports: bytes in, bytes out
+
+class Transport:
+    """Non-blocking byte pipe with a file descriptor for the event loop."""
+    name = "transport"
+
+    def fileno(self) -> int:
+        raise NotImplementedError
+
+    def read(self) -> list[bytes]:
+        """Everything available now (possibly nothing); never blocks."""
+        raise NotImplementedError
+
+    def write(self, data: bytes) -> bool:
+        """Queue/send one packet; False when it had to be dropped."""
+        raise NotImplementedError
+
+    def attach(self, loop) -> None:
+        """Called once with the event loop that serves this transport."""
+
+    def close(self) -> None:
+        pass
+
+
+class UdpTransport(Transport):
+    """UDP: ``bind`` locally; send to ``remote``, or (``learn_remote``) to
+    whoever sent us the last datagram, like PX4 and MAVSDK do."""
+
+    def __init__(self, bind: tuple[str, int], remote: tuple[str, int] | None = None, learn_remote: bool = True):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, opt, 1 << 20)
+            except OSError:
+                pass
+        try:
+            self.sock.bind(bind)
+        except OSError as e:
+            self.sock.close()
+            raise LinkError(f"udp {bind[0]}:{bind[1]}: cannot bind ({e.strerror})") from None
+        self.sock.setblocking(False)
+        self.remote = remote
+        self.learn_remote = learn_remote
+        self.name = f"udp {self.local[0]}:{self.local[1]}"
+
+    @property
+    def local(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
+    def read(self) -> list[bytes]:
+        out = []
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError:   # ICMP port unreachable surfaces here on Linux
+                return out
+            if self.learn_remote and addr != self.remote:
+                self.remote = addr
+            out.append(data)
+
+    def write(self, data: bytes) -> bool:
+        if self.remote is None:
+            return False
+        try:
+            self.sock.sendto(data, self.remote)
+            return True
+        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+            return False
+        except OSError:
+            return False
+
+    def close(self) -> None:
+        self.sock.close()
+
+
+class FdTransport(Transport):
+    """A byte stream on a file descriptor: a serial port or a pty end.
+    Writes that the kernel cannot take now wait in a bounded buffer and are
+    flushed when the fd is writable (``attach``)."""
+
+    MAX_PENDING = 1 << 16
+
+    def __init__(self, fd: int, name: str = "fd", owner=None):
+        self.fd = fd
+        self.name = name
+        self._owner = owner            # keeps a pyserial object alive
+        os.set_blocking(fd, False)
+        self._pending = bytearray()
+        self._loop = None
+        self.dropped = 0
+
+    def fileno(self) -> int:
+        return self.fd
+
+    def read(self) -> list[bytes]:
+        out = []
+        while True:
+            try:
+                data = os.read(self.fd, 65536)
+            except (BlockingIOError, InterruptedError):
+                return out
+            except OSError as e:
+                if e.errno == errno.EIO:     # the other pty end is closed
+                    return out
+                raise
+            if not data:
+                return out
+            out.append(data)
+
+    def write(self, data: bytes) -> bool:
+        if self._pending:
+            if len(self._pending) + len(data) > self.MAX_PENDING:
+                self.dropped += 1
+                return False
+            self._pending += data
+            return True
+        try:
+            n = os.write(self.fd, data)
+        except (BlockingIOError, InterruptedError):
+            n = 0
+        except OSError:
+            return False
+        if n < len(data):
+            self._pending += data[n:]
+            if self._loop is not None:
+                self._loop.add_writer(self.fd, self._flush)
+        return True
+
+    def attach(self, loop) -> None:
+        self._loop = loop
+        if self._pending:
+            loop.add_writer(self.fd, self._flush)
+
+    def _flush(self) -> None:
+        try:
+            n = os.write(self.fd, self._pending)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            n = len(self._pending)
+        del self._pending[:n]
+        if not self._pending and self._loop is not None:
+            self._loop.remove_writer(self.fd)
+
+    def close(self) -> None:
+        if self._loop is not None:
+            try:
+                self._loop.remove_writer(self.fd)
+            except Exception:
+                pass
+        if self._owner is not None:
+            self._owner.close()
+        else:
+            try:
+                os.close(self.fd)
+            except OSError:
+                pass
+
+
+def open_serial(device: str, baud: int) -> FdTransport:
+    """Open a serial device raw (8N1, no flow control) with pyserial."""
+    import serial
+    try:
+        s = serial.Serial(device, baud, timeout=0, write_timeout=0, exclusive=False)
+    except (serial.SerialException, OSError, ValueError) as e:
+        raise LinkError(f"serial {device}: cannot open ({e})") from None
+    return FdTransport(s.fileno(), f"serial {device}:{baud}", owner=s)
+
+
+def open_transport(url_or_spec) -> Transport:
+    spec = parse_url(url_or_spec) if isinstance(url_or_spec, str) else url_or_spec
+    if spec.kind == "serial":
+        return open_serial(spec.device, spec.baud)
+    if spec.kind == "udpin":
+        return UdpTransport((spec.host, spec.port), None, learn_remote=True)
+    return UdpTransport(("127.0.0.1" if spec.host in ("127.0.0.1", "localhost") else "0.0.0.0", 0),
+                        (spec.host, spec.port), learn_remote=False)
+
+
+# ---------------------------------------------------------------------------
+# signing
+
+def load_signing_key(path: str | os.PathLike) -> bytes:
+    """A MAVLink 2 secret key: a file of 32 raw bytes or 64 hex digits."""
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as e:
+        raise LinkError(f"signing key {p}: cannot read ({e.strerror})") from None
+    txt = raw.strip()
+    if len(txt) == 64:
+        try:
+            return bytes.fromhex(txt.decode("ascii"))
+        except (ValueError, UnicodeDecodeError):
+            pass
+    if len(raw) == 32:
+        return raw
+    raise LinkError(f"signing key {p}: expected 32 bytes or 64 hex digits, got {len(raw)} bytes")
+
+
+
+# ---------------------------------------------------------------------------
+# fast path for the two messages of the control loop (unsigned links)
+#
+# pymavlink's generic decode costs ~20 us for an ODOMETRY (field order and
+# array handling in Python); the control loop decodes one state and one
+# command per period, so these two get a direct struct path that builds
+# the very same pymavlink message objects.  Anything unusual (signed, more
+# than one packet, a bad CRC) falls back to pymavlink, which counts it.
+
+_HDR = struct.Struct("<BBBBBBBHB")
+_ODOM = mavlink2.MAVLink_odometry_message
+_ACT = mavlink2.MAVLink_set_actuator_control_target_message
+_ODOM_HEAD = struct.Struct("<Q13f")     # time_usec, x y z, q[4], vx vy vz, rates: 60 bytes
+_ODOM_TAIL = struct.Struct("<BBBBb")   # frame_id, child_frame_id, reset_counter, estimator_type, quality
+_ODOM_SIZE = _ODOM.unpacker.size
+_ACT_SIZE = _ACT.unpacker.size
+
+
+_MCRF4XX = getattr(mavlink2, "mcrf4xx", None)     # fastcrc's, when pymavlink found it
+
+
+def _crc(buf, extra: int) -> int:
+    """MAVLink's CRC-16/MCRF4XX over buf and the message's CRC_EXTRA."""
+    if _MCRF4XX is not None:
+        return _MCRF4XX(bytes(buf) + bytes((extra,)), 0xFFFF)
+    c = mavlink2.x25crc(buf)
+    c.accumulate(bytes((extra,)))
+    return c.crc
+
+
+def _decode_odometry(payload: bytes):
+    t = _ODOM.unpacker.unpack(payload.ljust(_ODOM_SIZE, b"\0"))
+    return _ODOM(t[0], t[56], t[57], t[1], t[2], t[3], list(t[4:8]), t[8], t[9], t[10], t[11], t[12], t[13],
+                 list(t[14:35]), list(t[35:56]), t[58], t[59], t[60])
+
+
+def _decode_actuator(payload: bytes):
+    t = _ACT.unpacker.unpack(payload.ljust(_ACT_SIZE, b"\0"))
+    return _ACT(t[0], t[9], t[10], t[11], list(t[1:9]))
+
+
+def _payload_odometry(m) -> bytes:
+    q = m.q
+    return b"".join((_ODOM_HEAD.pack(m.time_usec, m.x, m.y, m.z, q[0], q[1], q[2], q[3], m.vx, m.vy, m.vz,
+                                     m.rollspeed, m.pitchspeed, m.yawspeed),
+                     struct.pack("<21f", *m.pose_covariance), struct.pack("<21f", *m.velocity_covariance),
+                     _ODOM_TAIL.pack(m.frame_id, m.child_frame_id, m.reset_counter, m.estimator_type, m.quality)))
+
+
+def _payload_actuator(m) -> bytes:
+    c = m.controls
+    return _ACT.unpacker.pack(m.time_usec, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7],
+                              m.group_mlx, m.target_system, m.target_component)
+
+
+_FAST_DECODE = {mavlink2.MAVLINK_MSG_ID_ODOMETRY: (_decode_odometry, _ODOM.crc_extra),
+                mavlink2.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: (_decode_actuator, _ACT.crc_extra)}
+_FAST_ENCODE = {_ODOM: _payload_odometry, _ACT: _payload_actuator}
+
+
+# ---------------------------------------------------------------------------
+# the MAVLink endpoint
+
+@dataclass
+class LinkCounters:
+    """What a link saw.  ``rx_*`` counts are per packet unless named bytes."""
+    rx_bytes: int = 0
+    rx_packets: int = 0            # good, accepted messages
+    rx_garbage_bytes: int = 0      # bytes that were no MAVLink frame
+    rx_bad_crc: int = 0
+    rx_bad_packets: int = 0        # bad length, flags, payload
+    rx_unsigned_rejected: int = 0  # unsigned while signing is required
+    rx_bad_signature: int = 0      # wrong key or replayed timestamp
+    rx_unknown: int = 0            # message ids outside the dialect
+    rx_wrong_target: int = 0       # addressed to another system/component (counted by the user)
+    rx_invalid: int = 0            # NaN/inf or out-of-range fields, non-unit quaternions (by the user)
+    rx_duplicate: int = 0          # same state/command twice (by the user)
+    rx_out_of_order: int = 0       # older than what was already used (by the user)
+    tx_packets: int = 0
+    tx_bytes: int = 0
+    tx_dropped: int = 0
+    handler_errors: int = 0        # exceptions in the message handler (a bug: logged, survived)
+    by_type: Counter = field(default_factory=Counter)
+
+    def bad_total(self) -> int:
+        return (self.rx_bad_crc + self.rx_bad_packets + self.rx_unsigned_rejected + self.rx_bad_signature
+                + self.rx_wrong_target + self.rx_invalid + (1 if self.rx_garbage_bytes else 0))
+
+    def as_dict(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "by_type"}
+        d["by_type"] = dict(self.by_type)
+        return d
+
+
+class _RateLimitedLog:
+    """First few of each kind, then every 100th: bad input cannot flood the log."""
+
+    def __init__(self, logger):
+        self.logger = logger
+        self.n = Counter()
+
+    def __call__(self, kind: str, msg: str, *args) -> None:
+        self.n[kind] += 1
+        k = self.n[kind]
+        if k <= 3 or k % 100 == 0:
+            self.logger.warning("%s (#%d of its kind): " + msg, kind, k, *args)
+
+
+class MavlinkEndpoint:
+    """MAVLink 2 on a :class:`Transport`: our ids, optional signing, counters.
+
+    ``on_message(msg)`` gets every accepted message (a pymavlink object).
+    """
+
+    def __init__(self, transport: Transport, sysid: int, compid: int, *,
+                 signing_key: bytes | None = None, link_id: int = 0,
+                 on_message: Callable | None = None, name: str | None = None):
+        self.transport = transport
+        self.name = name or transport.name
+        self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav.robust_parsing = True
+        self.sysid, self.compid = sysid, compid
+        self.counters = LinkCounters()
+        self.on_message = on_message
+        self.bad = _RateLimitedLog(log)
+        self.signing = signing_key is not None
+        if signing_key is not None:
+            if len(signing_key) != 32:
+                raise LinkError("signing key: must be 32 bytes")
+            s = self.mav.signing
+            s.secret_key = bytes(signing_key)
+            s.link_id = link_id & 0xFF
+            s.sign_outgoing = True
+            s.timestamp = int((time.time() - _SIGNING_EPOCH_S) * 1e5)
+            s.allow_unsigned_callback = lambda _mav, msgid: msgid in _UNSIGNED_OK
+        self._loop = None
+        self.rx_time_ns = 0
+
+    # -- sending ---------------------------------------------------------
+    def send(self, msg) -> bool:
+        """Pack and send one pymavlink message (signed when signing is on)."""
+        mav = self.mav
+        enc = None if self.signing else _FAST_ENCODE.get(type(msg))
+        if enc is not None:
+            payload = enc(msg)
+            n = len(payload)
+            while n > 1 and payload[n - 1] == 0:     # MAVLink 2 payload truncation
+                n -= 1
+            mid = msg.id
+            head = _HDR.pack(253, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
+            body = head + payload[:n]
+            buf = body + struct.pack("<H", _crc(body[1:], msg.crc_extra))
+        else:
+            buf = msg.pack(mav)
+        mav.seq = (mav.seq + 1) & 0xFF
+        ok = self.transport.write(buf)
+        c = self.counters
+        if ok:
+            c.tx_packets += 1
+            c.tx_bytes += len(buf)
+        else:
+            c.tx_dropped += 1
+        return ok
+
+    def send_raw(self, data: bytes) -> bool:
+        """Bytes as they are (tests inject bad input with this)."""
+        return self.transport.write(data)
+
+    # -- receiving -------------------------------------------------------
+    def feed(self, data: bytes) -> list:
+        """Parse bytes; return the accepted messages, count the rest."""
+        c = self.counters
+        c.rx_bytes += len(data)
+        nb = len(data)
+        if nb >= 12 and data[0] == 253 and not self.signing and nb == data[1] + 12 and data[2] == 0 \
+                and self.mav.buf_len() == 0:
+            fast = _FAST_DECODE.get(data[7] | (data[8] << 8) | (data[9] << 16))
+            if fast is not None and data[-2] | (data[-1] << 8) == _crc(data[1:-2], fast[1]):
+                m = fast[0](data[10:-2])
+                m._header = mavlink2.MAVLink_header(m.id, 0, data[3], data[1], data[4], data[5], data[6])
+                m._msgbuf = data
+                m._signed = False
+                c.rx_packets += 1
+                c.by_type[m._type] += 1
+                return [m]
+        msgs = self.mav.parse_buffer(data)
+        if not msgs:
+            return []
+        good = []
+        for m in msgs:
+            t = m.get_type()
+            if t == "BAD_DATA":
+                self._count_bad(m)
+            elif t.startswith("UNKNOWN_"):
+                c.rx_unknown += 1
+            else:
+                c.rx_packets += 1
+                c.by_type[t] += 1
+                good.append(m)
+        return good
+
+    def _count_bad(self, m) -> None:
+        c = self.counters
+        reason = str(m.reason)
+        if reason == "Bad prefix":
+            c.rx_garbage_bytes += len(m.data)
+            self.bad("garbage", "%s: %d bytes that are no MAVLink frame", self.name, len(m.data))
+        elif "CRC" in reason:
+            c.rx_bad_crc += 1
+            self.bad("bad CRC", "%s: %s", self.name, reason)
+        elif reason == "Invalid signature":
+            data = m.data
+            signed = len(data) > 2 and data[0] == mavlink2.PROTOCOL_MARKER_V2 and (data[2] & mavlink2.MAVLINK_IFLAG_SIGNED)
+            if signed:
+                c.rx_bad_signature += 1
+                self.bad("bad signature", "%s: wrong key or replayed packet rejected", self.name)
+            else:
+                c.rx_unsigned_rejected += 1
+                self.bad("unsigned", "%s: unsigned packet rejected (signing is on)", self.name)
+        else:
+            c.rx_bad_packets += 1
+            self.bad("bad packet", "%s: %s", self.name, reason)
+
+    def poll(self) -> list:
+        """Read and parse everything available now."""
+        out = []
+        for data in self.transport.read():
+            out += self.feed(data)
+        return out
+
+    def _on_readable(self) -> None:
+        cb = self.on_message
+        self.rx_time_ns = time.perf_counter_ns()     # when the bytes left the socket (latency origin)
+        for data in self.transport.read():
+            for m in self.feed(data):
+                if cb is not None:
+                    try:
+                        cb(m)
+                    except Exception as e:  # noqa: BLE001 - a handler bug must not kill the link
+                        self.counters.handler_errors += 1
+                        self.bad("handler error", "%s: %s handling %s", self.name, repr(e), m.get_type())
+
+    def attach(self, loop) -> None:
+        """Deliver messages from ``loop``'s reader (call once)."""
+        self._loop = loop
+        self.transport.attach(loop)
+        loop.add_reader(self.transport.fileno(), self._on_readable)
+
+    def close(self) -> None:
+        if self._loop is not None:
+            try:
+                self._loop.remove_reader(self.transport.fileno())
+            except Exception:
+                pass
+            self._loop = None
+        self.transport.close()
+
+    def warn(self, kind: str, msg: str, *args) -> None:
+        """Rate-limited warning about bad input the user of the link found."""
+        self.bad(kind, "%s: " + msg, self.name, *args)
+
+
+def open_endpoint(url: str, sysid: int, compid: int, *, signing_key: bytes | None = None,
+                  link_id: int = 0, on_message=None) -> MavlinkEndpoint:
+    return MavlinkEndpoint(open_transport(url), sysid, compid, signing_key=signing_key,
+                           link_id=link_id, on_message=on_message, name=url)
