@@ -1,7 +1,8 @@
 """In-process closed loop: the plant's physics and the flight computer in one
 process, the controller at its rate under zero-order hold, physics at
->= 1 kHz.  What crosses the boundary goes through the same float32
-quantisation as MAVLink, so a lockstep flight over a real link is identical.
+>= 1 kHz, run as compiled chunks (``sim_fast.fly_periods``).  What crosses
+the boundary goes through the very ODOMETRY and actuator encodings the link
+uses, so a lockstep flight over a real link is identical.
 """
 from __future__ import annotations
 
@@ -11,26 +12,20 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl.physics.sensors import FusedStateSensor
-from sitl.physics.vehicle import T_FN, T_PENV, T_SIZE, Plant
+from sitl.physics.vehicle import Q_LAM_MAX, Plant
 from flight_logs.summary import Series, summarize
 
 from .config import Config, VehicleConfig, build, config_from_dict, deep_merge, to_dict
-from .control.controller import O_CMD, O_ET, O_FEST, O_HOBS, O_SAT, R_FCMD, R_TRACK
-from .control.spring import spring_energy
+from .control.controller import O_ET, O_FEST, O_SAT, R_FCMD, R_TRACK
 from .flight import FlightComputer, FlightRecord
-from .geometry import euler_to_rot, rot_to_quat
+from .geometry import euler_to_rot
 from .mission import Scenario, walls_array
 
-# truth columns recorded beside the controller's view (the controller never reads them)
-TR_POS, TR_VEL, TR_QUAT, TR_W = 0, 3, 6, 10
-TR_FN = 13          # wall normal force along the contact normal, N
-TR_PENV = 14        # power the environment delivers, W
-TR_EENV = 15        # its integral, J
-TR_KE = 16          # true kinetic energy, J
-TR_HSPR = 17        # spring energy at the true pose, J
-TR_STORAGE = 18     # H_a for the topology in use, truth state, J
-TR_LAM = 19         # 6 true rotor thrusts, N
-TR_SIZE = 25
+# truth columns recorded beside the controller's view (the controller never
+# reads them): the layout lives with the compiled loop
+from .sim_fast import (TR_EENV, TR_FN, TR_HSPR, TR_KE, TR_LAM, TR_PENV, TR_POS, TR_QUAT,  # noqa: E402,F401
+                       TR_SIZE, TR_STORAGE, TR_VEL, TR_W, controller_truth_into, fly_periods,
+                       plant_truth_into)
 
 
 def effective_config(cfg: Config, sc: Scenario) -> Config:
@@ -38,16 +33,6 @@ def effective_config(cfg: Config, sc: Scenario) -> Config:
     if not sc.config:
         return cfg
     return config_from_dict(deep_merge(to_dict(cfg), sc.config))
-
-
-def quantize_state(x: np.ndarray) -> np.ndarray:
-    """What ODOMETRY carries: float32 fields."""
-    return x.astype(np.float32).astype(np.float64)
-
-
-def quantize_command(cmd: np.ndarray) -> np.ndarray:
-    """What SET_ACTUATOR_CONTROL_TARGET carries: float32 controls."""
-    return cmd.astype(np.float32).astype(np.float64)
 
 
 @dataclass
@@ -74,9 +59,15 @@ def make_plant(cfg: Config, sc: Scenario, true_vehicle=None) -> Plant:
 
 
 class TruthProbe:
-    """Reads the plant's truth each period into a TR_* row."""
+    """Reads the plant's truth each period into a TR_* row.
 
-    def __init__(self, plant: Plant, fc: FlightComputer, sc: Scenario, model_mass: float):
+    Two halves, so that the MAVLink plant (which has no controller) and the
+    app (which has no plant) can each fill theirs: ``sample_plant`` (the
+    plant's state, contact force and power) and :func:`complete_truth` (the
+    spring energy at the true pose w.r.t. the command frame the controller
+    accepted, and H_a)."""
+
+    def __init__(self, plant: Plant, fc: FlightComputer | None, sc: Scenario, model_mass: float):
         self.plant = plant
         self.fc = fc
         self.row = np.zeros(TR_SIZE)
@@ -90,29 +81,29 @@ class TruthProbe:
         self.e_grav = 0.0
         self.z0 = float(plant.pos[2])
 
-    def sample(self) -> np.ndarray:
-        pl, r, ctl = self.plant, self.row, self.fc.controller
-        r[TR_POS:TR_POS + 3] = pl.pos
-        r[TR_VEL:TR_VEL + 3] = pl.vel
-        r[TR_QUAT:TR_QUAT + 4] = rot_to_quat(np.ascontiguousarray(pl.R))
-        r[TR_W:TR_W + 3] = pl.omega
-        r[TR_FN] = pl.truth[T_FN]
-        r[TR_PENV] = pl.truth[T_PENV]
-        r[TR_EENV] = pl.env_energy + self.dm_g * (float(pl.pos[2]) - self.z0)
-        r[TR_KE] = pl.kinetic_energy()
-        pC, RC = ctl.command_frame
-        R = pl.R
-        pE = pl.pos + R @ ctl.r_tip
-        r[TR_HSPR] = spring_energy(np.ascontiguousarray(RC.T @ R), RC.T @ (pE - pC), ctl.Kt, ctl.Go)
-        r[TR_STORAGE] = ctl.storage(r[TR_KE], r[TR_HSPR])
-        r[TR_LAM:TR_LAM + 6] = pl.rotor_thrust
+    def sample_plant(self, r: np.ndarray | None = None) -> np.ndarray:
+        pl = self.plant
+        r = self.row if r is None else r
+        plant_truth_into(pl.ps, pl.truth, pl.mass, pl.J, self.dm_g, self.z0, r)
         return r
 
+    def sample(self) -> np.ndarray:
+        return complete_truth(self.sample_plant(), self.fc.controller)
 
-def series_from_record(rec: FlightRecord, phase_names, tank_enabled) -> Series:
-    out, ref, tr = rec.view("out"), rec.view("ref"), rec.view("truth")
+
+def complete_truth(r: np.ndarray, ctl) -> np.ndarray:
+    """The controller's half of a truth row (right after its step)."""
+    controller_truth_into(r, ctl.state, ctl.out, ctl.r_tip, ctl.Kt, ctl.Go, ctl.tank_enabled,
+                          ctl.topology == "paper")
+    return r
+
+
+def series_from_record(rec: FlightRecord, phase_names, tank_enabled, n: int | None = None) -> Series:
+    """The summary's series from the first ``n`` rows (default: all)."""
+    n = rec.n if n is None else min(n, rec.n)
+    out, ref, tr = rec.view("out")[:n], rec.view("ref")[:n], rec.view("truth")[:n]
     track = ref[:, R_TRACK] > 0.5
-    return Series(t=rec.view("t"), phase=rec.view("phase"), phase_names=list(phase_names),
+    return Series(t=rec.view("t")[:n], phase=rec.view("phase")[:n], phase_names=list(phase_names),
                   tracking=track, f_cmd=np.where(track, ref[:, R_FCMD], 0.0), f_true=tr[:, TR_FN],
                   f_est=out[:, O_FEST], storage=tr[:, TR_STORAGE], env_energy=tr[:, TR_EENV],
                   tank=out[:, O_ET], sat=out[:, O_SAT])
@@ -130,23 +121,41 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
     probe = TruthProbe(plant, fc, sc, cfg.vehicle.mass_kg)
     n = int(round(sc.duration_s / Ts))
     rec = FlightRecord(TR_SIZE, capacity=n + 1)
-    wall0 = time.perf_counter()
+    # the whole flight's references and noise draws up front (the mission is a
+    # function of time; the sensor draws 12 normals per period when on)
+    mis = fc.mission
+    refs = np.empty((n, rec.ref.shape[1]))
     for k in range(n):
-        t = k * Ts
-        x = quantize_state(sensor.measure(t, plant.pos, plant.vel, plant.R, plant.omega))
-        out = fc.tick(t, x)
-        cmd = quantize_command(out[O_CMD:O_CMD + 6])
-        rec.append(t, fc.phase, x, fc.ref, out, probe.sample())
-        for s in sinks:
-            try:
-                s.on_row(rec, rec.n - 1)
-            except Exception:  # noqa: BLE001 - a sink never stops the loop
-                pass
-        plant.advance(plant.thrust_from_commands(cmd), Ts)
+        refs[k] = mis.reference(k * Ts)
+        rec.phase[k] = mis.phase_index(k * Ts)
+    noise = sensor.rng.standard_normal((n, 12)) if cfg.sensor.enabled else np.zeros((n, 12))
+    ctl, af = fc.controller, fc.controller.airframe
+    n_sub = max(1, int(round(Ts / plant.h)))
+    # chunks of compiled periods; the sinks see every new row in between
+    chunk = 1 if realtime else (max(1, int(round(0.1 / Ts))) if sinks else n)
+    wall0 = time.perf_counter()
+    k = 0
+    while k < n:
+        k1 = min(n, k + chunk)
+        fly_periods(k, k1, Ts, n_sub, ctl.state, ctl.sp, ctl.J, ctl.r_tip, ctl.Kt, ctl.Go, ctl.Kd, ctl.Ko,
+                    af.M, af.M_inv, af.weights, ctl.tank_enabled, ctl.topology == "paper",
+                    sensor.state, sensor.params, noise,
+                    plant.ps, plant.q, plant.J, plant.J_inv, plant.M, plant.r_tip, plant.feet, plant.walls,
+                    plant.truth, plant.q[Q_LAM_MAX], plant.curve_k, probe.dm_g, probe.z0,
+                    refs, rec.t, rec.x, rec.ref, rec.out, rec.truth)
+        for i in range(k, k1):
+            rec.n = i + 1
+            for s in sinks:
+                try:
+                    s.on_row(rec, i)
+                except Exception:  # noqa: BLE001 - a sink never stops the loop
+                    pass
+        k = k1
         if realtime:
-            lag = wall0 + (k + 1) * Ts - time.perf_counter()
+            lag = wall0 + k * Ts - time.perf_counter()
             if lag > 0:
                 time.sleep(lag)
+    rec.n = n
     wall = time.perf_counter() - wall0
     meta = {"scenario": sc.name, "transport": "inproc", "lockstep": not realtime,
             "sim_time_s": n * Ts, "wall_time_s": wall, "real_time_factor": n * Ts / wall if wall > 0 else None,
