@@ -678,8 +678,16 @@ def fly_main(args: argparse.Namespace) -> int:
         print(f"hexa fly: {e}", file=sys.stderr)
         return 2
 
+    # a real flight leaves a log too (and telemetry for the dashboard);
+    # neither may stop it
+    from .run import close_sinks, make_sinks
+    sinks, info = make_sinks(cfg, sc, "mavlink", True)
+    for s in sinks:
+        if getattr(s, "tlog", None) is not None:
+            ep.tap = s.tlog.write
+
     async def main() -> AppResult:
-        app = OffboardApp(cfg, sc, ep, confirm=confirm)
+        app = OffboardApp(cfg, sc, ep, confirm=confirm, sinks=sinks)
         loop = asyncio.get_running_loop()
         try:
             loop.add_signal_handler(signal.SIGINT, app.request_abort)
@@ -690,7 +698,12 @@ def fly_main(args: argparse.Namespace) -> int:
         finally:
             ep.close()
 
-    res = asyncio.run(main())
+    try:
+        res = asyncio.run(main())
+    finally:
+        close_sinks(sinks)
+    if info.get("log_path"):
+        print(f"hexa fly: flight log {info['log_path']}")
     c = res.counters
     bad = {k: v for k, v in c.items() if k.startswith("rx_") and k not in ("rx_bytes", "rx_packets") and v}
     print(f"hexa fly: {res.status}: {res.message}")

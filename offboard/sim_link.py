@@ -79,6 +79,9 @@ async def fly_linked(cfg: Config, sc: Scenario, transport: str = "udp", realtime
     ap.add_link(t_plant, "onboard", name="plant")
     key = signing_key if app_signing_key is ... else app_signing_key
     ep = MavlinkEndpoint(t_app, APP_SYSID, APP_COMPID, signing_key=key, name=name)
+    for s in sinks:     # the flight log's raw-link recording (log.tlog), if on
+        if getattr(s, "tlog", None) is not None:
+            ep.tap = s.tlog.write
     kw = {"state_timeout_s": None if realtime else 2.0}
     kw.update(app_kwargs or {})
     app = OffboardApp(cfg, sc, ep, sinks=sinks, truth_source=ap.truth_for, **kw)

@@ -419,7 +419,9 @@ class _RateLimitedLog:
 class MavlinkEndpoint:
     """MAVLink 2 on a :class:`Transport`: our ids, optional signing, counters.
 
-    ``on_message(msg)`` gets every accepted message (a pymavlink object).
+    ``on_message(msg)`` gets every accepted message (a pymavlink object);
+    ``tap(packet_bytes)``, when set, gets every packet sent and every packet
+    accepted (the raw link for a .tlog); it never stops the link.
     """
 
     def __init__(self, transport: Transport, sysid: int, compid: int, *,
@@ -445,6 +447,14 @@ class MavlinkEndpoint:
             s.allow_unsigned_callback = lambda _mav, msgid: msgid in _UNSIGNED_OK
         self._loop = None
         self.rx_time_ns = 0
+        self.tap: Callable[[bytes], None] | None = None
+
+    def _tap(self, data: bytes) -> None:
+        try:
+            self.tap(data)
+        except Exception:  # noqa: BLE001 - recording never stops the link
+            self.tap = None
+            self.warn("tap", "%s: raw link recording failed and was turned off", self.name)
 
     # -- sending ---------------------------------------------------------
     def send(self, msg) -> bool:
@@ -464,6 +474,8 @@ class MavlinkEndpoint:
             buf = msg.pack(mav)
         mav.seq = (mav.seq + 1) & 0xFF
         ok = self.transport.write(buf)
+        if self.tap is not None:
+            self._tap(buf)
         c = self.counters
         if ok:
             c.tx_packets += 1
@@ -492,6 +504,8 @@ class MavlinkEndpoint:
                 m._signed = False
                 c.rx_packets += 1
                 c.by_type[m._type] += 1
+                if self.tap is not None:
+                    self._tap(data)
                 return [m]
         msgs = self.mav.parse_buffer(data)
         if not msgs:
@@ -507,6 +521,8 @@ class MavlinkEndpoint:
                 c.rx_packets += 1
                 c.by_type[t] += 1
                 good.append(m)
+                if self.tap is not None:
+                    self._tap(bytes(m.get_msgbuf()))
         return good
 
     def _count_bad(self, m) -> None:
