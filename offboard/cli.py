@@ -47,9 +47,9 @@ def load_inputs(args):
 
 def cmd_sim(args) -> int:
     from flight_logs.summary import format_table
+    from .config import ConfigError
     cfg, sc = load_inputs(args)
     if args.log_dir is not None:
-        from .config import ConfigError  # noqa: F401
         import dataclasses
         cfg = dataclasses.replace(cfg, log=dataclasses.replace(cfg.log, dir=args.log_dir))
     if args.no_log:
@@ -59,8 +59,15 @@ def cmd_sim(args) -> int:
         import dataclasses
         cfg = dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry, enabled=False))
     from .run import fly_simulation
+    key = None
+    if args.signing_key:
+        from .mavlink.links import LinkError, load_signing_key
+        try:
+            key = load_signing_key(args.signing_key)
+        except LinkError as e:
+            raise ConfigError(f"--signing-key {args.signing_key}: {e}") from None
     summary = fly_simulation(cfg, sc, transport=args.transport, realtime=args.realtime,
-                             quiet=args.quiet)
+                             quiet=args.quiet, signing_key=key)
     print(format_table(summary))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -120,6 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-dir", metavar="DIR", help="flight log folder (default: ./logs)")
     p.add_argument("--no-log", action="store_true", help="do not write a flight log")
     p.add_argument("--no-telemetry", action="store_true", help="do not publish zenoh telemetry")
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key (32 bytes or 64 hex) for both ends")
     p.add_argument("--quiet", action="store_true", help="no progress messages")
     p.set_defaults(func=cmd_sim)
 
@@ -157,6 +165,12 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("hexa: interrupted", file=sys.stderr)
         return 130
+    except RuntimeError as e:
+        from .run import FlightFailed
+        if isinstance(e, FlightFailed):
+            print(f"hexa: flight failed: {e}", file=sys.stderr)
+            return 3
+        raise
     except BrokenPipeError:
         return 0
     except OSError as e:

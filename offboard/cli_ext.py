@@ -30,3 +30,15 @@ def add_subcommands(sub, add_config_args, delegate) -> None:
     p = sub.add_parser("sweep", help="fly a scenario over many passive environments and judge each run")
     _args_from("offboard.sweep")(p)
     p.set_defaults(func=delegate("offboard.sweep", "sweep_main"))
+
+    p = sub.add_parser("plant", help="the simulated vehicle alone, as a PX4 SITL (MAVSDK udpin://0.0.0.0:14540, QGC on 14550)")
+    _args_from("sitl.runner")(p)
+    p.set_defaults(func=delegate("sitl.runner", "plant_main"))
+
+    p = sub.add_parser("fly", help="fly a scenario on real hardware (asks before arming)")
+    _args_from("offboard.app")(p)
+    p.set_defaults(func=delegate("offboard.app", "fly_main"))
+
+    p = sub.add_parser("status", help="health, mode, armed, pose and link rates of an autopilot (mavsdk)")
+    _args_from("offboard.status")(p)
+    p.set_defaults(func=delegate("offboard.status", "status_main"))

@@ -43,8 +43,12 @@ def close_sinks(sinks, summary=None) -> None:
             print(f"hexa: warning: {type(s).__name__} did not close cleanly ({e})", file=sys.stderr)
 
 
+class FlightFailed(RuntimeError):
+    """The simulated flight did not complete (the message says why)."""
+
+
 def fly_simulation(cfg: Config, sc: Scenario, *, transport: str = "udp", realtime: bool = False,
-                   quiet: bool = False) -> dict:
+                   quiet: bool = False, signing_key: bytes | None = None) -> dict:
     sinks, info = make_sinks(cfg, sc, transport, realtime)
     summary = None
     try:
@@ -52,8 +56,12 @@ def fly_simulation(cfg: Config, sc: Scenario, *, transport: str = "udp", realtim
             from .sim import run_inproc
             result = run_inproc(cfg, sc, sinks=sinks, realtime=realtime)
         else:
-            from .sim_link import run_sim
-            result = run_sim(cfg, sc, transport=transport, realtime=realtime, sinks=sinks)
+            from .sim_link import SimLinkError, run_sim
+            try:
+                result = run_sim(cfg, sc, transport=transport, realtime=realtime, sinks=sinks,
+                                 signing_key=signing_key)
+            except SimLinkError as e:
+                raise FlightFailed(str(e)) from None
         summary = dict(result.summary)
         summary.update(info)
     finally:
