@@ -188,7 +188,7 @@ class TelemetryConfig:
 @dataclass(frozen=True)
 class LinkConfig:
     offboard_timeout_s: float = _f(0.5, "s", "COM_OF_LOSS_T: setpoint loss before the autopilot takes over", positive)
-    state_timeout_periods: int = _f(5, "periods", "state older than this many control periods stops the commands", lambda v: None if v >= 1 else "must be >= 1")
+    state_timeout_periods: int = _f(10, "periods", "state older than this many control periods stops the commands", lambda v: None if v >= 1 else "must be >= 1")
     stream_rate_hz: float = _f(0.0, "Hz", "ODOMETRY rate to request (0: the control rate)", non_negative)
     signing_key: str = _f("", "", "path of a MAVLink 2 signing key file (32 bytes or hex); empty: unsigned")
 

@@ -82,7 +82,10 @@ async def fly_linked(cfg: Config, sc: Scenario, transport: str = "udp", realtime
     for s in sinks:     # the flight log's raw-link recording (log.tlog), if on
         if getattr(s, "tlog", None) is not None:
             ep.tap = s.tlog.write
-    kw = {"state_timeout_s": None if realtime else 2.0}
+    # Plant and app share one process: a scheduler stall (this kind of VM
+    # shows 100-180 ms even idle) freezes both, it is not a stale link; the
+    # simulated watchdog allows for it (on hardware link.state_timeout_periods).
+    kw = {"state_timeout_s": 0.3 if realtime else 2.0}
     kw.update(app_kwargs or {})
     app = OffboardApp(cfg, sc, ep, sinks=sinks, truth_source=ap.truth_for, **kw)
     if on_app is not None:
