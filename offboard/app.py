@@ -144,6 +144,24 @@ class OffboardApp:
         self._prime_cmd = np.zeros(6)
 
     # ------------------------------------------------------------------
+        # sinks that show link health (telemetry) ask the app for it
+        for snk in self.sinks:
+            if getattr(snk, "status", "absent") is None:
+                snk.status = self.link_status
+
+    def link_status(self) -> dict:
+        """Mode, armed, failsafe and link health, for the operator's telemetry."""
+        from .mavlink.codec import px4_mode_name
+        c = self.ep.counters
+        lat = self.latency
+        now = time.monotonic()
+        return {"mode": px4_mode_name(self.custom_mode), "armed": bool(self.armed),
+                "failsafe": not self.commanding and self.stage == "flight",
+                "state_rate_hz": float(self.stream_rate_hz if self._n_states else 0.0),
+                "latency_ms": (lat[-1] / 1e6) if len(lat) else float("nan"),
+                "drops": int(c.tx_dropped), "bad_packets": int(c.bad_total()),
+                "state_age_ms": (now - self._last_state_wall) * 1e3 if self._last_state_wall else float("nan")}
+
     def _event(self, text: str, level=logging.INFO) -> None:
         self.events.append((time.monotonic() - self._wall0, text))
         log.log(level, "%s", text)
