@@ -1,9 +1,10 @@
 """Flight records -> telemetry: the sink the offboard app and `hexa sim`
-attach.  Messages are built only when a topic is due (per-topic rate limit),
-so the control path pays a counter check on most periods."""
+attach.  Messages are built only when due (telemetry.max_rate_hz of wall
+clock), so the control path pays a clock read on most periods."""
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -22,22 +23,25 @@ class TelemetrySink:
         self.pub = publisher or TelemetryPublisher(TelemetrySettings(
             vehicle_id=t.vehicle_id, mode=t.mode, listen=list(t.listen), connect=list(t.connect),
             multicast_scouting=t.multicast_scouting, enabled=t.enabled, max_rate_hz=0.0))
-        self.every = max(1, int(round(cfg.controller.rate_hz / t.max_rate_hz)))
+        # decimated on the wall clock: the dashboard needs max_rate_hz of real
+        # time, and a lockstep flight runs 30x faster than real time
+        self.period_s = 1.0 / t.max_rate_hz
+        self._next = 0.0
         self.phases = [p.name for p in scenario.phases]
         self.e_min, self.e_max = cfg.tank.min_J, cfg.tank.max_J
         self.lam_max = cfg.vehicle.rotor_max_thrust_N
         self.status = status
-        self._k = 0
         self._h0 = None
 
     def on_row(self, rec, i: int) -> None:
-        self._k += 1
         truth = rec.truth[i]
         from ..sim import TR_EENV, TR_FN, TR_STORAGE   # column layout of the sim's truth
         if self._h0 is None and not math.isnan(truth[TR_STORAGE]):
             self._h0 = (truth[TR_STORAGE], truth[TR_EENV])
-        if self._k % self.every:
+        now = time.monotonic()
+        if now < self._next:
             return
+        self._next = now + self.period_s
         t = float(rec.t[i])
         x, o, r = rec.x[i], rec.out[i], rec.ref[i]
         pub = self.pub.publish
