@@ -82,7 +82,6 @@ def cmd_config(args) -> int:
             print(f"{key:<45} {str(default):<28} {unit:<10} {doc}")
         return 0
     cfg = load_config(args.config, args.set)
-    import tomllib  # noqa: F401  (validation only)
     print(json.dumps(to_dict(cfg), indent=2))
     return 0
 

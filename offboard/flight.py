@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .control.controller import (O_CMD, O_FEST, O_LAM, O_SIZE, R_FCMD, R_SIZE, R_TRACK, Controller)
+from .control.controller import O_SIZE, R_FCMD, R_SIZE, R_TRACK, Controller
 from .mission import Mission, Scenario
 
 # columns of one record row (control rate)

@@ -6,8 +6,6 @@ from __future__ import annotations
 import math
 import time
 
-import numpy as np
-
 from ..control.controller import (O_ALPHA, O_BETA, O_CMD, O_ET, O_FEST, O_HCL, O_HOBS, O_LAM, O_SAT,
                                   R_FCMD, R_TRACK)
 from .messages import Energy, Force, Rotors, State, Status
