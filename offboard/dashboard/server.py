@@ -30,7 +30,7 @@ from urllib.parse import parse_qs, urlsplit
 
 from offboard.telemetry.messages import to_dict
 from offboard.telemetry.zenoh_link import (
-    DEFAULT_ENDPOINT, Received, TelemetryError, TelemetrySubscriber,
+    DEFAULT_ENDPOINT, Received, TelemetryError, TelemetrySubscriber, close_ignoring_sigint,
 )
 
 log = logging.getLogger("offboard.dashboard")
@@ -344,23 +344,10 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
         pass
     finally:
         if srv is not None:
-            _close_ignoring_sigint(srv)
+            close_ignoring_sigint(srv)
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
     return 0
-
-
-def _close_ignoring_sigint(srv: DashboardServer) -> None:
-    old = None
-    try:
-        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except (ValueError, OSError):
-        pass
-    try:
-        srv.close()
-    finally:
-        if old is not None:
-            signal.signal(signal.SIGINT, old)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:

@@ -10,7 +10,7 @@ import sys
 from typing import Optional, Sequence
 
 from .messages import to_dict
-from .zenoh_link import DEFAULT_ENDPOINT, Received, TelemetryError, TelemetrySubscriber
+from .zenoh_link import DEFAULT_ENDPOINT, Received, TelemetryError, TelemetrySubscriber, close_ignoring_sigint
 
 
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -83,27 +83,12 @@ def echo_main(args: Optional[argparse.Namespace | Sequence[str]] = None) -> int:
             pass
     finally:
         if sub is not None:
-            _close_quietly(sub)
+            close_ignoring_sigint(sub)
+            if sub.bad_packets:
+                print(f"hexa telemetry echo: skipped {sub.bad_packets} malformed samples", file=sys.stderr)
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
     return 0
-
-
-def _close_quietly(sub: TelemetrySubscriber) -> None:
-    """Close with a second Ctrl-C ignored, so closing never ends in a traceback."""
-    old = None
-    try:
-        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except (ValueError, OSError):
-        pass
-    try:
-        sub.close()
-        if sub.bad_packets:
-            print(f"hexa telemetry echo: skipped {sub.bad_packets} malformed samples",
-                  file=sys.stderr)
-    finally:
-        if old is not None:
-            signal.signal(signal.SIGINT, old)
 
 
 if __name__ == "__main__":      # python -m offboard.telemetry.echo

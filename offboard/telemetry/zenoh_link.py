@@ -18,6 +18,7 @@ import collections
 import dataclasses
 import json
 import logging
+import signal
 import threading
 import time
 import weakref
@@ -573,3 +574,18 @@ class TelemetrySubscriber:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def close_ignoring_sigint(obj) -> None:
+    """``obj.close()`` with a second Ctrl-C ignored meanwhile, so that closing
+    a zenoh session on the way out never ends in a traceback or a hang."""
+    old = None
+    try:
+        old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except (ValueError, OSError):    # not the main thread
+        pass
+    try:
+        obj.close()
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGINT, old)
