@@ -107,7 +107,7 @@ class VehicleConfig:
 class ControllerConfig:
     rate_hz: float = _f(250.0, "Hz", "control rate (the paper's experiment ran at 100 Hz)", lambda v: None if 10 <= v <= 2000 else "must be in [10, 2000]")
     stiffness_translational_N_m: list = _fl([15.0, 15.0, 30.0], "N/m", "K_t, spring between E and C, in C", spd_matrix)
-    stiffness_rotational_Nm_rad: list = _fl([3.0, 3.0, 3.0], "N m/rad", "K_R (the paper's orientational stiffness; G_o = 1/2 tr(K_R) I - K_R)", spd_matrix)
+    stiffness_rotational_Nm_rad: list = _fl([4.0, 4.0, 4.0], "N m/rad", "K_R (the paper's orientational stiffness; G_o = 1/2 tr(K_R) I - K_R)", spd_matrix)
     damping_translational_Ns_m: list = _fl([10.0, 10.0, 10.0], "N s/m", "K_d linear part, body frame", both(length(3), all_positive))
     damping_rotational_Nms_rad: list = _fl([0.5, 0.5, 0.5], "N m s/rad", "K_d angular part, body frame", both(length(3), all_positive))
     observer_gain_1_s: list = _fl([30.0] * 6, "1/s", "K_o per wrench component (tau, f); time constant 1/K_o", both(length(6), all_positive))

@@ -110,12 +110,6 @@ def test_with_tank_the_tank_stays_within_its_bounds(sweep):
     assert not bad, "\n".join(bad)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "known controller limit (1 of 200 environments, env 92 of the built-in spec): the wall tilted about a "
-    "horizontal axis presses the soft-attitude vehicle (K_R = 3 N m/rad) to 36 deg of pitch, beyond what a "
-    "47-deg hexarotor can hover at; when the contact goes and the true mass is 17 % below the model, the "
-    "saturated allocation cannot bring it back and it falls. Stiffer K_R (6) recovers it but loses the "
-    "attitude loop's margin to 12 ms of latency. The tank keeps it passive."))
 def test_with_tank_every_run_is_stable(sweep):
     bad = [_describe(c, v) for c, v in _tank_runs(sweep) if not v["stable"]]
     assert not bad, "\n".join(bad)
