@@ -177,14 +177,14 @@ def _force_figure(flight: LoggedFlight):
 
 
 def _energy_figure(flight: LoggedFlight):
-    from flight_logs.summary import ACTIVE_POWER_W, energy_excess
+    from flight_logs.summary import active_generation, energy_excess
     from offboard.sim import TR_EENV, TR_STORAGE
     rec = flight.record
     t = rec.view("t")
     dt = 1.0 / flight.rate_hz
     storage, env = rec.view("truth")[:, TR_STORAGE], rec.view("truth")[:, TR_EENV]
     ex = energy_excess(storage, env)
-    rising = np.r_[False, np.diff(ex) > ACTIVE_POWER_W * dt]
+    rising = active_generation(ex, dt)     # the very mask the summary counts
     topo = flight.cfg.tank.topology if flight.cfg.tank.enabled else "no tank"
     fig, (ax, ax2) = _new(2, f"Energies (storage H_a of eq. 39, {topo}) - {flight.scenario_name}")
     for a in (ax, ax2):

@@ -45,6 +45,18 @@ def energy_excess(storage, env_energy) -> np.ndarray:
     return (np.asarray(storage) - storage[0]) - (np.asarray(env_energy) - env_energy[0])
 
 
+def active_generation(excess, dt: float) -> np.ndarray:
+    """Per sample: is the energy excess rising (active generation)?  Judged
+    over ACTIVE_WINDOW_S: the sample ends a window over which the excess grew
+    faster than ACTIVE_POWER_W."""
+    ex = np.asarray(excess, float)
+    w = max(1, int(round(ACTIVE_WINDOW_S / dt))) if dt > 0 else 1
+    out = np.zeros(ex.size, bool)
+    if ex.size > w:
+        out[w:] = (ex[w:] - ex[:-w]) > ACTIVE_POWER_W * w * dt
+    return out
+
+
 def summarize(s: Series, *, tank_enabled: bool, meta: dict) -> dict:
     t = np.asarray(s.t, float)
     dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
@@ -68,8 +80,7 @@ def summarize(s: Series, *, tank_enabled: bool, meta: dict) -> dict:
         entry["force_true_mean_N"] = float(np.mean(s.f_true[sel]))
         phases.append(entry)
     ex = energy_excess(s.storage, s.env_energy)
-    w = max(1, int(round(ACTIVE_WINDOW_S / dt))) if dt > 0 else 1
-    rising = (ex[w:] - ex[:-w]) > ACTIVE_POWER_W * w * dt if ex.size > w else np.zeros(0, bool)
+    rising = active_generation(ex, dt)
     out = dict(meta)
     out["phases"] = phases
     out["passivity"] = {"max_energy_excess_J": float(np.max(ex)) if ex.size else 0.0,
