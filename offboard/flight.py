@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .control.controller import O_SIZE, R_FCMD, R_SIZE, R_TRACK, Controller
+from .control.controller import O_SIZE, R_SIZE, Controller
 from .mission import Mission, Scenario
 
 # columns of one record row (control rate)
@@ -72,9 +72,3 @@ class FlightComputer:
     @property
     def ref(self) -> np.ndarray:
         return self.mission.ref
-
-    def phase_name(self, i: int | None = None) -> str:
-        return self.scenario.phases[self.phase if i is None else i].name
-
-    def force_command(self) -> float:
-        return float(self.mission.ref[R_FCMD]) if self.mission.ref[R_TRACK] > 0.5 else 0.0

@@ -584,13 +584,3 @@ class Controller:
         """The command frame the controller accepted (position NED, R)."""
         s = self.state
         return s[S_PC:S_PC + 3].copy(), s[S_RC:S_RC + 9].reshape(3, 3).copy()
-
-    def storage(self, kinetic_J: float, spring_J: float) -> float:
-        """H_a of eq. (39) for the topology in use (ERRATA: without tank,
-        H_cl + H_obs as in Fig. 4a), from given kinetic and spring energies."""
-        h = kinetic_J + spring_J
-        if not self.tank_enabled or self.topology == "paper":
-            h += self.out[O_HOBS]
-        if self.tank_enabled:
-            h += self.out[O_ET]
-        return h

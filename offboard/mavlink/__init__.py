@@ -1,8 +1,8 @@
 """MAVLink adapters of the offboard stack (layer 2): link URLs and
 transports (``links``), what crosses the link as pure functions (``codec``).
 See README.md beside this file for flying on hardware."""
-from .codec import quantize_state, state_from_odometry
+from .codec import state_from_odometry
 from .links import LinkCounters, LinkError, MavlinkEndpoint, open_endpoint, open_transport, parse_url
 
 __all__ = ["LinkCounters", "LinkError", "MavlinkEndpoint", "open_endpoint", "open_transport", "parse_url",
-           "quantize_state", "state_from_odometry"]
+           "state_from_odometry"]

@@ -108,27 +108,6 @@ def odometry_fields(x: np.ndarray) -> OdometryFields:
     return OdometryFields(f[0:3], f[3:7], f[7:10], f[10:13])
 
 
-def state_from_fields(pos, q, vel_body, omega, out: np.ndarray | None = None) -> np.ndarray:
-    """ODOMETRY fields -> the 13-float state the controller reads (vel NED)."""
-    x = np.empty(13) if out is None else out
-    f = np.empty(13)
-    f[0:3] = pos
-    f[3:7] = q
-    f[7:10] = vel_body
-    f[10:13] = omega
-    decode_odometry(f, x)
-    return x
-
-
-def quantize_state(x: np.ndarray) -> np.ndarray:
-    """The state as the receiver of ODOMETRY reconstructs it."""
-    f = np.empty(13)
-    encode_odometry(np.asarray(x, float), f)
-    out = np.empty(13)
-    decode_odometry(f, out)
-    return out
-
-
 _QUAT_TOL = quat_is_valid.__defaults__[0]     # the one tolerance of geometry.quat_is_valid
 
 
