@@ -59,6 +59,18 @@ class Airframe:
 
 
 @njit
+def rotor_lag(tau, h):
+    """First-order rotor lag held over h: (decay, mean gain) such that, with
+    command u held, lam_end = u + (lam - u) decay and the mean thrust over h
+    is u + (lam - u) gain.  The plant's rotors and the controller's model of
+    them use these very numbers."""
+    if tau > 1e-9:
+        c = math.exp(-h / tau)
+        return c, tau / h * (1.0 - c)
+    return 0.0, 0.0
+
+
+@njit
 def thrust_to_command(lam, lam_max, k, out):
     """Rotor thrust (N) -> normalised command in [0, 1] (inverse thrust curve)."""
     for i in range(lam.shape[0]):

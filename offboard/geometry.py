@@ -125,18 +125,40 @@ def solve_spd(H, g):
 
 
 @njit
+def rot_times_exp(R0, th, out):
+    """out = R0 exp(th^) (Rodrigues), without allocating: the hot paths
+    (physics stages, sensor attitude error) call it thousands of times a second."""
+    a0, a1, a2 = th[0], th[1], th[2]
+    t2 = a0 * a0 + a1 * a1 + a2 * a2
+    tn = math.sqrt(t2)
+    if tn < 1e-6:
+        A = 1.0 - t2 / 6.0
+        B = 0.5 - t2 / 24.0
+    else:
+        A = math.sin(tn) / tn
+        B = (1.0 - math.cos(tn)) / t2
+    e00 = 1.0 - B * (a1 * a1 + a2 * a2)
+    e11 = 1.0 - B * (a0 * a0 + a2 * a2)
+    e22 = 1.0 - B * (a0 * a0 + a1 * a1)
+    e01 = -A * a2 + B * a0 * a1
+    e10 = A * a2 + B * a0 * a1
+    e02 = A * a1 + B * a0 * a2
+    e20 = -A * a1 + B * a0 * a2
+    e12 = -A * a0 + B * a1 * a2
+    e21 = A * a0 + B * a1 * a2
+    for i in range(3):
+        r0, r1, r2 = R0[i, 0], R0[i, 1], R0[i, 2]
+        out[i, 0] = r0 * e00 + r1 * e10 + r2 * e20
+        out[i, 1] = r0 * e01 + r1 * e11 + r2 * e21
+        out[i, 2] = r0 * e02 + r1 * e12 + r2 * e22
+
+
+@njit
 def so3_exp(w):
     """Rodrigues: rotation by angle |w| about w/|w|."""
-    th2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-    th = math.sqrt(th2)
-    W = hat(w)
-    if th < 1e-6:
-        a = 1.0 - th2 / 6.0
-        b = 0.5 - th2 / 24.0
-    else:
-        a = math.sin(th) / th
-        b = (1.0 - math.cos(th)) / th2
-    return np.eye(3) + a * W + b * mm(W, W)
+    out = np.empty((3, 3))
+    rot_times_exp(np.eye(3), w, out)
+    return out
 
 
 @njit

@@ -15,12 +15,11 @@ Tank topologies (ERRATA, "Energy tank facts"):
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
 from .._jit import njit
-from ..airframe import allocate_into, thrust_to_command
+from ..airframe import allocate_into, rotor_lag, thrust_to_command
 from ..geometry import cross, mm, mtv, mv, quat_to_rot, se3_log, so3_exp
 from .observer import momentum_drift, observer_energy, observer_port_input, observer_step
 from .spring import spring_energy, spring_wrench
@@ -442,14 +441,8 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
     thrust_to_command(lam, sp[P_LAM_MAX], sp[P_CURVE_K], cmd)
 
     # -- rotor lag model: mean delivered thrust over the coming period ------
-    tau = sp[P_TAU_M]
     lam_del = cs[S_LAMDEL:S_LAMDEL + 6]
-    if tau > 1e-6:
-        c = math.exp(-Ts / tau)
-        k = tau / Ts * (1.0 - c)
-    else:
-        c = 0.0
-        k = 0.0
+    c, k = rotor_lag(sp[P_TAU_M], Ts)
     lam_mean = np.empty(6)
     for i in range(6):
         lam_mean[i] = lam[i] + (lam_del[i] - lam[i]) * k

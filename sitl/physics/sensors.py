@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from offboard._jit import njit
-from offboard.geometry import rot_to_quat
+from offboard.geometry import rot_times_exp, rot_to_quat
 
 # parameter vector
 SP_A = 0          # Gauss-Markov pole exp(-dt / T_c)
@@ -65,25 +65,8 @@ def sensor_sample(ss, sp, noise, pos, vel, R, omega, out):
     if sp[SP_ON] > 0.5:
         for i in range(12):
             ss[SS_ERR + i] = sp[SP_A] * ss[SS_ERR + i] + sp[SP_B] * sp[SP_SIG + i] * noise[i]
-        e = ss[SS_ERR + 6:SS_ERR + 9]
-        # R exp(e^): small attitude error in the body frame (Rodrigues)
-        th2 = e[0] * e[0] + e[1] * e[1] + e[2] * e[2]
-        th = math.sqrt(th2)
-        A = math.sin(th) / th if th > 1e-9 else 1.0
-        B = (1.0 - math.cos(th)) / th2 if th > 1e-9 else 0.5
-        E = np.empty((3, 3))
-        E[0, 0] = 1.0 - B * (e[1] * e[1] + e[2] * e[2])
-        E[1, 1] = 1.0 - B * (e[0] * e[0] + e[2] * e[2])
-        E[2, 2] = 1.0 - B * (e[0] * e[0] + e[1] * e[1])
-        E[0, 1] = -A * e[2] + B * e[0] * e[1]
-        E[1, 0] = A * e[2] + B * e[0] * e[1]
-        E[0, 2] = A * e[1] + B * e[0] * e[2]
-        E[2, 0] = -A * e[1] + B * e[0] * e[2]
-        E[1, 2] = -A * e[0] + B * e[1] * e[2]
-        E[2, 1] = A * e[0] + B * e[1] * e[2]
-        for i in range(3):
-            for j in range(3):
-                Rm[i, j] = R[i, 0] * E[0, j] + R[i, 1] * E[1, j] + R[i, 2] * E[2, j]
+        # R exp(e^): small attitude error in the body frame
+        rot_times_exp(R, ss[SS_ERR + 6:SS_ERR + 9], Rm)
         for i in range(3):
             x[i] = pos[i] + ss[SS_ERR + i] + sp[SP_BIAS + i]
             x[7 + i] = vel[i] + ss[SS_ERR + 3 + i]

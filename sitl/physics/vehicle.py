@@ -15,7 +15,8 @@ import math
 import numpy as np
 
 from offboard._jit import njit
-from offboard.geometry import mv
+from offboard.airframe import rotor_lag
+from offboard.geometry import mv, rot_times_exp
 from .contact import W_SIZE, contact_force
 
 X_P = 0
@@ -139,34 +140,6 @@ def _deriv(t, p, v, R, w, Wr, q, J, J_inv, r_tip, feet, walls, ground, d, truth,
 
 
 @njit
-def _rot_of(R0, th, out):
-    """out = R0 exp(th^) (Rodrigues), no allocation."""
-    a0, a1, a2 = th[0], th[1], th[2]
-    t2 = a0 * a0 + a1 * a1 + a2 * a2
-    tn = math.sqrt(t2)
-    if tn < 1e-6:
-        A = 1.0 - t2 / 6.0
-        B = 0.5 - t2 / 24.0
-    else:
-        A = math.sin(tn) / tn
-        B = (1.0 - math.cos(tn)) / t2
-    e00 = 1.0 - B * (a1 * a1 + a2 * a2)
-    e11 = 1.0 - B * (a0 * a0 + a2 * a2)
-    e22 = 1.0 - B * (a0 * a0 + a1 * a1)
-    e01 = -A * a2 + B * a0 * a1
-    e10 = A * a2 + B * a0 * a1
-    e02 = A * a1 + B * a0 * a2
-    e20 = -A * a1 + B * a0 * a2
-    e12 = -A * a0 + B * a1 * a2
-    e21 = A * a0 + B * a1 * a2
-    for i in range(3):
-        r0, r1, r2 = R0[i, 0], R0[i, 1], R0[i, 2]
-        out[i, 0] = r0 * e00 + r1 * e10 + r2 * e20
-        out[i, 1] = r0 * e01 + r1 * e11 + r2 * e21
-        out[i, 2] = r0 * e02 + r1 * e12 + r2 * e22
-
-
-@njit
 def _dexpinv_into(th, w, out):
     """theta_dot for R = R0 exp(theta^) with body rate w: dexp^-1_{-theta}(w),
     truncated at the order RKMK4 needs."""
@@ -186,13 +159,7 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
     lc = np.empty(6)
     for i in range(6):
         lc[i] = min(lmax, max(0.0, lam_cmd[i]))
-    tau = q[Q_TAU]
-    if tau > 1e-9:
-        c = math.exp(-h / tau)
-        kk = tau / h * (1.0 - c)
-    else:
-        c = 0.0
-        kk = 0.0
+    c, kk = rotor_lag(q[Q_TAU], h)
     ground = np.zeros(W_SIZE)
     ground[5] = -1.0          # normal up (NED -z); plane through the origin
     ground[6] = q[Q_GK]
@@ -238,7 +205,7 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
                     vs[st, i] = vs[0, i] + f * dd[st - 1, D_A + i]
                     ths[st, i] = f * thd[st - 1, i]
                     ws[st, i] = ws[0, i] + f * dd[st - 1, D_WD + i]
-                _rot_of(R0, ths[st], Rs)
+                rot_times_exp(R0, ths[st], Rs)
                 ts = t + f
             _deriv(ts, ps_[st], vs[st], Rs, ws[st], Wr, q, J, J_inv, r_tip, feet, walls, ground,
                    dd[st], truth, st == 0, h)
@@ -250,7 +217,7 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
             ps[X_V + i] += s6 * (dd[0, D_A + i] + 2.0 * dd[1, D_A + i] + 2.0 * dd[2, D_A + i] + dd[3, D_A + i])
             th[i] = s6 * (thd[0, i] + 2.0 * thd[1, i] + 2.0 * thd[2, i] + thd[3, i])
             ps[X_W + i] += s6 * (dd[0, D_WD + i] + 2.0 * dd[1, D_WD + i] + 2.0 * dd[2, D_WD + i] + dd[3, D_WD + i])
-        _rot_of(R0, th, Rs)
+        rot_times_exp(R0, th, Rs)
         for i in range(3):
             for j in range(3):
                 ps[X_R + 3 * i + j] = Rs[i, j]
