@@ -145,7 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_bench)
 
     from . import cli_ext
-    cli_ext.add_subcommands(sub, _add_config_args, _delegate)
+    cli_ext.add_subcommands(sub, _delegate)
     return ap
 
 

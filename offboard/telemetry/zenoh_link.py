@@ -185,6 +185,23 @@ def _close_all_at_exit() -> None:
             pass
 
 
+def _release(session, declared) -> None:
+    """Undeclare everything declared, then close the session, ignoring
+    errors: a session left open (or a callback left declared) hangs the
+    interpreter at exit."""
+    for obj in declared:
+        if obj is not None:
+            try:
+                obj.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+    if session is not None:
+        try:
+            session.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+
 class _WarnOnce:
     def __init__(self, what: str):
         self.what = what
@@ -282,20 +299,10 @@ class TelemetryPublisher:
         _OPEN_LINKS.discard(self)
 
     def _teardown(self) -> None:
-        for obj in [self._token, *self._pubs.values()]:
-            if obj is not None:
-                try:
-                    obj.undeclare()
-                except Exception:
-                    pass
+        _release(self._session, [self._token, *self._pubs.values()])
         self._token = None
         self._pubs = {}
-        if self._session is not None:
-            try:
-                self._session.close()
-            except Exception:
-                pass
-            self._session = None
+        self._session = None
 
     def __enter__(self) -> "TelemetryPublisher":
         return self
@@ -547,18 +554,9 @@ class TelemetrySubscriber:
                 return
             self._closed = True
             self._cond.notify_all()
-        for obj in self._subs:
-            try:
-                obj.undeclare()
-            except Exception:
-                pass
+        _release(self._session, self._subs)
         self._subs = []
-        if self._session is not None:
-            try:
-                self._session.close()
-            except Exception:
-                pass
-            self._session = None
+        self._session = None
         me = threading.current_thread()
         for t in self._threads:
             if t is not me:
