@@ -7,7 +7,6 @@ import json
 import math
 import os
 import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -19,6 +18,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from conftest import ctrl_c
 
 from offboard.dashboard.server import DashboardServer, main, plotly_js_path
 from offboard.telemetry import Energy, Force, Rotors, State, Status, TelemetryPublisher
@@ -214,12 +214,8 @@ def test_dashboard_process_exits_cleanly_with_code_0_on_ctrl_c():
         assert line.startswith("hexa dashboard: http://127.0.0.1:")
         url = line.split()[2]
         assert get(url + "api/vehicles")[0] == 200
-        child.send_signal(signal.SIGINT)
-        out, err = child.communicate(timeout=8)
     finally:
-        if child.poll() is None:
-            child.kill()
-            child.wait()
+        out, err = ctrl_c(child)
     assert child.returncode == 0
     assert "Traceback" not in err
 

@@ -16,6 +16,7 @@ from dataclasses import fields
 from pathlib import Path
 
 import pytest
+from conftest import ctrl_c
 import zenoh
 
 from offboard.telemetry import (
@@ -511,14 +512,8 @@ def test_echo_exits_cleanly_with_code_0_on_ctrl_c():
                               "--connect", endpoint()],
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              env=child_env(), cwd=REPO)
-    try:
-        time.sleep(1.5)                 # importing + opening the session
-        child.send_signal(signal.SIGINT)
-        out, err = child.communicate(timeout=8)
-    finally:
-        if child.poll() is None:
-            child.kill()
-            child.wait()
+    time.sleep(1.5)                 # importing + opening the session
+    out, err = ctrl_c(child)
     assert child.returncode == 0
     assert "Traceback" not in err
 
