@@ -15,6 +15,7 @@ class FaultyTransport(Transport):
         self.rx_hook, self.tx_hook = rx_hook, tx_hook
         self.cut_tx = self.cut_rx = False
         self.dropped_tx = self.dropped_rx = 0
+        self.datagrams = inner.datagrams
 
     def fileno(self):
         return self.inner.fileno()
@@ -38,6 +39,12 @@ class FaultyTransport(Transport):
 
     def attach(self, loop):
         self.inner.attach(loop)
+
+    def verified(self, data):
+        self.inner.verified(data)
+
+    def watch_foreign(self, fn):
+        self.inner.watch_foreign(fn)
 
     def close(self):
         self.inner.close()

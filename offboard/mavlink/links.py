@@ -19,6 +19,8 @@ link never raises for what arrives on it.
 from __future__ import annotations
 
 import errno
+import hashlib
+import hmac
 import struct
 import logging
 import os
@@ -106,6 +108,7 @@ def parse_url(url: str) -> LinkSpec:
 class Transport:
     """Non-blocking byte pipe with a file descriptor for the event loop."""
     name = "transport"
+    datagrams = False     # True: each read() item is one whole datagram (UDP), not a slice of a stream
 
     def fileno(self) -> int:
         raise NotImplementedError
@@ -121,17 +124,39 @@ class Transport:
     def attach(self, loop) -> None:
         """Called once with the event loop that serves this transport."""
 
+    def verified(self, data) -> None:
+        """``data`` (one read() item) held a verified MAVLink message."""
+
+    def watch_foreign(self, fn) -> None:
+        """``fn(addr, nbytes)`` for input dropped because of who sent it."""
+
     def close(self) -> None:
         pass
 
 
+class Datagram(bytes):
+    """One UDP datagram; ``src`` is the (host, port) it came from."""
+    src = None
+
+
 class UdpTransport(Transport):
-    """UDP: ``bind`` locally; send to ``remote``, or (``learn_remote``) to
-    whoever sent us the last datagram, like PX4 and MAVSDK do."""
+    """UDP, bound to ``bind``; sends to one peer.
+
+    ``learn_remote`` (udpin): like PX4, the first sender of a datagram that
+    held a verified MAVLink message (a good CRC, and a good signature on a
+    signed link: ``verified``) becomes the peer and stays it; ``remote`` is
+    where to send until then (with none given, the last sender is, as
+    pymavlink's udpin does: nothing is believed from it).  Without it (udpout) the peer is
+    ``remote`` from the start.  Once the peer is known, datagrams from any
+    other address are dropped unread and counted (``watch_foreign``): one
+    packet from a third local process can neither redirect the output nor
+    reach the parser.  No SO_REUSEADDR: no other socket can bind our port
+    and read what is sent to us."""
+
+    datagrams = True      # message boundaries are datagram boundaries (the parser resets at each)
 
     def __init__(self, bind: tuple[str, int], remote: tuple[str, int] | None = None, learn_remote: bool = True):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
             try:
                 self.sock.setsockopt(socket.SOL_SOCKET, opt, 1 << 20)
@@ -145,6 +170,16 @@ class UdpTransport(Transport):
         self.sock.setblocking(False)
         self.remote = remote
         self.learn_remote = learn_remote
+        self.peer = None
+        if not learn_remote and remote is not None:
+            try:
+                self.peer = (socket.gethostbyname(remote[0]), int(remote[1]))
+            except OSError:
+                self.peer = tuple(remote)
+            self.remote = self.peer
+        self._tentative = learn_remote and remote is None
+        self.foreign_datagrams = 0
+        self._on_foreign = None
         self.name = f"udp {self.local[0]}:{self.local[1]}"
 
     @property
@@ -154,8 +189,20 @@ class UdpTransport(Transport):
     def fileno(self) -> int:
         return self.sock.fileno()
 
+    def watch_foreign(self, fn: Callable[[tuple, int], None]) -> None:
+        """``fn(addr, nbytes)`` for every datagram dropped for its sender."""
+        self._on_foreign = fn
+
+    def verified(self, data) -> None:
+        """``data`` held a verified message: its sender becomes the peer (once)."""
+        if self.peer is None and self.learn_remote:
+            src = getattr(data, "src", None)
+            if src is not None:
+                self.peer = self.remote = src
+
     def read(self) -> list[bytes]:
         out = []
+        peer = self.peer
         while True:
             try:
                 data, addr = self.sock.recvfrom(65535)
@@ -163,9 +210,16 @@ class UdpTransport(Transport):
                 return out
             except OSError:   # ICMP port unreachable surfaces here on Linux
                 return out
-            if self.learn_remote and addr != self.remote:
+            if peer is not None and addr != peer:
+                self.foreign_datagrams += 1
+                if self._on_foreign is not None:
+                    self._on_foreign(addr, len(data))
+                continue
+            if self._tentative and peer is None:
                 self.remote = addr
-            out.append(data)
+            d = Datagram(data)
+            d.src = addr
+            out.append(d)
 
     def write(self, data: bytes) -> bool:
         if self.remote is None:
@@ -289,6 +343,38 @@ def open_transport(url_or_spec) -> Transport:
 # ---------------------------------------------------------------------------
 # signing
 
+class _MAVLink(mavlink2.MAVLink):
+    """pymavlink's codec with the signature checked the way the C library
+    (mavlink_signing.h) does it: the 48-bit signature first, and only a
+    frame that carries the key may move a stream's timestamp or ours.
+    pymavlink records the timestamp before it compares the signature, so one
+    forged frame with the peer's link id and timestamp 2^48 - 2 would make
+    every later genuine frame "replayed" -- a denial of service without the
+    key."""
+
+    def check_signature(self, msgbuf, srcSystem: int, srcComponent: int) -> bool:
+        s = self.signing
+        if len(msgbuf) < 13 + 10 or s.secret_key is None:
+            return False
+        h = hashlib.sha256()
+        h.update(s.secret_key)
+        h.update(msgbuf[:-6])
+        if not hmac.compare_digest(h.digest()[:6], bytes(msgbuf[-6:])):
+            return False
+        tlow, thigh = self.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = tlow + (thigh << 32)
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        last = s.stream_timestamps.get(stream)
+        if last is not None:
+            if timestamp <= last:
+                return False                      # replayed
+        elif timestamp + 6000 * 1000 < s.timestamp:
+            return False                          # a new stream more than a minute old
+        s.stream_timestamps[stream] = timestamp
+        s.timestamp = max(s.timestamp, timestamp)
+        return True
+
+
 def load_signing_key(path: str | os.PathLike) -> bytes:
     """A MAVLink 2 secret key: a file of 32 raw bytes or 64 hex digits."""
     p = Path(path)
@@ -381,6 +467,8 @@ class LinkCounters:
     rx_bad_packets: int = 0        # bad length, flags, payload
     rx_unsigned_rejected: int = 0  # unsigned while signing is required
     rx_bad_signature: int = 0      # wrong key or replayed timestamp
+    rx_truncated: int = 0          # datagrams ending in a partial frame (dropped with the datagram's end)
+    rx_foreign: int = 0            # datagrams from another sender than the link's peer (dropped unread)
     rx_unknown: int = 0            # message ids outside the dialect
     rx_wrong_target: int = 0       # addressed to another system/component (counted by the user)
     rx_invalid: int = 0            # NaN/inf or out-of-range fields, non-unit quaternions (by the user)
@@ -394,7 +482,7 @@ class LinkCounters:
 
     def bad_total(self) -> int:
         return (self.rx_bad_crc + self.rx_bad_packets + self.rx_unsigned_rejected + self.rx_bad_signature
-                + self.rx_wrong_target + self.rx_invalid + (1 if self.rx_garbage_bytes else 0))
+                + self.rx_truncated + self.rx_foreign + self.rx_wrong_target + self.rx_invalid + (1 if self.rx_garbage_bytes else 0))
 
     def as_dict(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "by_type"}
@@ -429,7 +517,7 @@ class MavlinkEndpoint:
                  on_message: Callable | None = None, name: str | None = None):
         self.transport = transport
         self.name = name or transport.name
-        self.mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=compid)
+        self.mav = _MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
         self.sysid, self.compid = sysid, compid
         self.counters = LinkCounters()
@@ -448,6 +536,14 @@ class MavlinkEndpoint:
         self._loop = None
         self.rx_time_ns = 0
         self.tap: Callable[[bytes], None] | None = None
+        # a datagram holds whole frames: a partial one at its end is never
+        # completed by the next datagram's bytes (it would swallow them)
+        self._datagrams = bool(getattr(transport, "datagrams", False))
+        transport.watch_foreign(self._on_foreign)
+
+    def _on_foreign(self, addr, nbytes: int) -> None:
+        self.counters.rx_foreign += 1
+        self.bad("foreign sender", "%s: %d bytes from %s:%d, not the link's peer: dropped", self.name, nbytes, *addr)
 
     def _tap(self, data: bytes) -> None:
         try:
@@ -508,6 +604,8 @@ class MavlinkEndpoint:
                     self._tap(data)
                 return [m]
         msgs = self.mav.parse_buffer(data)
+        if self._datagrams and self.mav.buf_len():
+            self._reset_parser()
         if not msgs:
             return []
         good = []
@@ -524,6 +622,16 @@ class MavlinkEndpoint:
                 if self.tap is not None:
                     self._tap(bytes(m.get_msgbuf()))
         return good
+
+    def _reset_parser(self) -> None:
+        """Drop a partial frame left at the end of a datagram."""
+        mv = self.mav
+        self.counters.rx_truncated += 1
+        self.bad("truncated", "%s: datagram ends in a partial frame (%d bytes): dropped", self.name, mv.buf_len())
+        mv.buf = bytearray()
+        mv.buf_index = 0
+        mv.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        mv.have_prefix_error = False
 
     def _count_bad(self, m) -> None:
         c = self.counters
@@ -550,15 +658,23 @@ class MavlinkEndpoint:
     def poll(self) -> list:
         """Read and parse everything available now."""
         out = []
-        for data in self.transport.read():
-            out += self.feed(data)
+        tr = self.transport
+        for data in tr.read():
+            msgs = self.feed(data)
+            if msgs:
+                tr.verified(data)
+            out += msgs
         return out
 
     def _on_readable(self) -> None:
         cb = self.on_message
         self.rx_time_ns = time.perf_counter_ns()     # when the bytes left the socket (latency origin)
-        for data in self.transport.read():
-            for m in self.feed(data):
+        tr = self.transport
+        for data in tr.read():
+            msgs = self.feed(data)
+            if msgs:
+                tr.verified(data)
+            for m in msgs:
                 if cb is not None:
                     try:
                         cb(m)
