@@ -20,8 +20,8 @@ class FaultyTransport(Transport):
     def fileno(self):
         return self.inner.fileno()
 
-    def read(self):
-        data = self.inner.read()
+    def read(self, limit=None):
+        data = self.inner.read(limit)
         if self.cut_rx:
             self.dropped_rx += len(data)
             return []

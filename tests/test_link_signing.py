@@ -46,7 +46,7 @@ def test_a_signing_plant_refuses_unsigned_commands():
     c = ap.endpoints[0].counters
     assert c.rx_unsigned_rejected > 10          # heartbeats, commands, rotor setpoints
     assert c.by_type.get("COMMAND_LONG", 0) == 0 and c.by_type.get("SET_ACTUATOR_CONTROL_TARGET", 0) == 0
-    assert not ap.armed and ap.mode_name == "POSCTL" and ap.steps_total == 0
+    assert not ap.armed and ap.mode_name == "AUTO_LOITER" and ap.steps_total == 0
     assert res.status == "refused" and "OFFBOARD refused" in res.message
 
 

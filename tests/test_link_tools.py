@@ -64,7 +64,7 @@ def test_status_reads_mode_armed_position_attitude_health_and_rates_through_mavs
         finally:
             task.cancel()
     s = asyncio.run(go())
-    assert s["autopilot"] == "PX4" and s["flight_mode"] == "POSCTL" and s["armed"] is False
+    assert s["autopilot"] == "PX4" and s["flight_mode"] == "HOLD" and s["armed"] is False
     assert s["position_ned_m"][2] == pytest.approx(-1.5, abs=1e-3)
     assert s["health"]["is_local_position_ok"]
     assert s["rates_hz"]["odometry"] > 100 and s["rates_hz"]["attitude_quaternion"] > 20

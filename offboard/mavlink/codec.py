@@ -50,6 +50,16 @@ MODE_NAMES = {
 }
 
 
+# AUTOPILOT_VERSION.capabilities bit 10: MAV_PROTOCOL_CAPABILITY_SET_ACTUATOR_TARGET
+# (MAVLink has since renamed it RESERVED3); PX4 <= 1.13 sets it, and obeys
+CAP_SET_ACTUATOR_TARGET = 1 << 10
+
+
+def px4_version_of(sw: int) -> tuple[int, int, int]:
+    """(major, minor, patch) of AUTOPILOT_VERSION.flight_sw_version."""
+    return (int(sw) >> 24) & 0xFF, (int(sw) >> 16) & 0xFF, (int(sw) >> 8) & 0xFF
+
+
 def px4_custom_mode(main: int, sub: int = 0) -> int:
     return ((int(main) & 0xFF) << 16) | ((int(sub) & 0xFF) << 24)
 

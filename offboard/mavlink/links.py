@@ -113,8 +113,9 @@ class Transport:
     def fileno(self) -> int:
         raise NotImplementedError
 
-    def read(self) -> list[bytes]:
-        """Everything available now (possibly nothing); never blocks."""
+    def read(self, limit: int | None = None) -> list[bytes]:
+        """Everything available now (at most ``limit`` items; possibly
+        nothing); never blocks."""
         raise NotImplementedError
 
     def write(self, data: bytes) -> bool:
@@ -200,10 +201,10 @@ class UdpTransport(Transport):
             if src is not None:
                 self.peer = self.remote = src
 
-    def read(self) -> list[bytes]:
+    def read(self, limit: int | None = None) -> list[bytes]:
         out = []
         peer = self.peer
-        while True:
+        while limit is None or len(out) < limit:
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
@@ -220,6 +221,7 @@ class UdpTransport(Transport):
             d = Datagram(data)
             d.src = addr
             out.append(d)
+        return out
 
     def write(self, data: bytes) -> bool:
         if self.remote is None:
@@ -255,9 +257,9 @@ class FdTransport(Transport):
     def fileno(self) -> int:
         return self.fd
 
-    def read(self) -> list[bytes]:
+    def read(self, limit: int | None = None) -> list[bytes]:
         out = []
-        while True:
+        while limit is None or len(out) < limit:
             try:
                 data = os.read(self.fd, 65536)
             except (BlockingIOError, InterruptedError):
@@ -269,6 +271,7 @@ class FdTransport(Transport):
             if not data:
                 return out
             out.append(data)
+        return out
 
     def write(self, data: bytes) -> bool:
         if self._pending:
@@ -667,10 +670,16 @@ class MavlinkEndpoint:
         return out
 
     def _on_readable(self) -> None:
+        self.serve()
+
+    def serve(self, limit: int | None = None) -> int:
+        """Read (at most ``limit`` datagrams or reads) and hand every
+        accepted message to ``on_message``; the number of reads."""
         cb = self.on_message
         self.rx_time_ns = time.perf_counter_ns()     # when the bytes left the socket (latency origin)
         tr = self.transport
-        for data in tr.read():
+        items = tr.read(limit)
+        for data in items:
             msgs = self.feed(data)
             if msgs:
                 tr.verified(data)
@@ -681,12 +690,15 @@ class MavlinkEndpoint:
                     except Exception as e:  # noqa: BLE001 - a handler bug must not kill the link
                         self.counters.handler_errors += 1
                         self.bad("handler error", "%s: %s handling %s", self.name, repr(e), m.get_type())
+        return len(items)
 
-    def attach(self, loop) -> None:
-        """Deliver messages from ``loop``'s reader (call once)."""
+    def attach(self, loop, reader: bool = True) -> None:
+        """Deliver messages from ``loop``'s reader (call once); ``reader=False``:
+        the owner calls ``serve`` itself (a budgeted, lower-priority link)."""
         self._loop = loop
         self.transport.attach(loop)
-        loop.add_reader(self.transport.fileno(), self._on_readable)
+        if reader:
+            loop.add_reader(self.transport.fileno(), self._on_readable)
 
     def close(self) -> None:
         if self._loop is not None:

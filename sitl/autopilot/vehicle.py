@@ -1,0 +1,368 @@
+"""The simulated vehicle behind its front ends: physics, fused-state sensor,
+the autopilot clocks (lockstep / real time), rotor commands, the land
+detector -- the commander (``commander``) decides, the navigator flies the
+autopilot's own modes, the MAVLink server (``mavlink_server``) talks.
+
+Clocks.  The physics is *frozen* until the vehicle is armed (a scenario's t=0
+is the moment the flight starts: for ``hexa sim`` the arm in OFFBOARD that
+the first control period follows), and frozen again once disarmed and at
+rest on the ground.  While frozen, the autopilot clock and every stream run
+on the wall clock and ODOMETRY repeats the frozen state.  While the physics
+runs it advances by exactly one control period ``Ts`` per step and
+publishes the new state; the autopilot clock is then the physics clock
+(``time_usec`` of step k = start + k Ts).
+
+- ``lockstep``: armed in OFFBOARD on actuator commands, a step happens when
+  the command answering the last published state arrives (its ``time_usec``
+  echoes the state's): deterministic and as fast as the CPU allows; a
+  duplicate or stray command never steps twice.  If that command is late by
+  more than ``lockstep_grace_s`` of wall time, the plant steps on its own at
+  real-time pace holding the last command (so COM_OF_LOSS_T elapses and the
+  failsafe engages exactly as on a real vehicle) until a matching command
+  resyncs it.  When the autopilot itself flies (hold, land, return, position
+  setpoints) or the vehicle falls disarmed, it steps as fast as it can.
+- ``realtime``: one step per ``Ts`` of wall clock, commands are held
+  (zero-order hold) between steps, like a real vehicle.
+"""
+from __future__ import annotations
+
+import asyncio
+import gc
+import logging
+import time
+
+import numpy as np
+
+from offboard.airframe import Airframe
+from offboard.mavlink.codec import odometry_fields
+from offboard.sim import TR_SIZE, TruthProbe, effective_config, make_plant
+from sitl.physics.sensors import FusedStateSensor
+
+from .commander import CRITICAL, INFO, SP_ACTUATOR, WARNING, Commander, CommanderParams, Mode
+from .mavlink_server import MavlinkServer
+from .navigator import Navigator
+from .params import Params
+
+log = logging.getLogger("hexa.plant")
+
+# what a rotor command did (the front end counts it)
+CMD_USED, CMD_DUPLICATE, CMD_OUT_OF_ORDER = "used", "duplicate", "out of order"
+
+
+class Autopilot:
+    """The simulated vehicle behind one or more links (a PX4-like autopilot)."""
+
+    def __init__(self, cfg, scenario, *, lockstep: bool = True, seed: int | None = None, true_vehicle=None,
+                 signing_key: bytes | None = None, record_truth: bool = False, lockstep_grace_s: float = 0.25,
+                 params: dict | None = None):
+        cfg = effective_config(cfg, scenario)
+        self.cfg, self.scenario = cfg, scenario
+        self.lockstep = lockstep
+        self.plant = make_plant(cfg, scenario, true_vehicle)
+        self.rate_hz = float(cfg.controller.rate_hz)
+        self.Ts = 1.0 / self.rate_hz
+        self.sensor = FusedStateSensor(cfg.sensor, self.rate_hz, cfg.sim.seed if seed is None else seed)
+        self.probe = TruthProbe(self.plant, None, scenario, cfg.vehicle.mass_kg)
+        self.record_truth = record_truth
+        self._truth: dict[int, np.ndarray] = {}
+        self.lockstep_grace_s = lockstep_grace_s
+        self.events: list[tuple[float, str]] = []     # (autopilot time s, text)
+        # parameters, declared once; the config's COM_OF_LOSS_T is the default
+        self.params = Params({"COM_OF_LOSS_T": float(cfg.link.offboard_timeout_s), **(params or {})})
+        self.commander = Commander(self._commander_params(), on_event=self._event, on_change=self._on_change)
+        self.params.on_set = self._on_param_set
+        v = cfg.vehicle
+        self.airframe = Airframe.from_params(v.tilt_deg, v.arm_length_m, v.drag_ratio_m, v.spin,
+                                             v.rotor_max_thrust_N, v.thrust_curve_k,
+                                             cfg.controller.allocation_weights, v.rotor_min_thrust_N)
+        self.home = np.array([self.plant.pos[0], self.plant.pos[1], 0.0])
+        idle = np.full(6, 0.1 * float(np.max(self.plant.hover_thrust())))
+        self.nav = Navigator(self.airframe, float(v.mass_kg), float(v.gravity_m_s2),
+                             np.asarray(v.inertia_kg_m2, float), idle, self.home, self.params)
+        self.running = False          # physics advancing
+        self.k = 0                    # steps since the physics (re)started
+        self.steps_total = 0
+        self.x = self.sensor.measure(0.0, self.plant.pos, self.plant.vel, self.plant.R, self.plant.omega)
+        self.fields = odometry_fields(self.x)
+        self._run_start_us = 0
+        self._frozen_at_us = 0
+        self._frozen_at_wall = time.monotonic()
+        self.last_state_us = -1
+        self._last_step_wall = 0.0
+        self._last_publish_wall = 0.0
+        self._last_answered_wall = 0.0
+        self._answered = True
+        self._rt_wall0 = 0.0
+        self._cmd = np.zeros(6)
+        self._cmd_time_us = 0
+        self._nav_mode = self.commander.mode
+        self._landed_since_us = None
+        self._landed = bool(scenario.initial.on_ground)
+        self.nav.landed = self._landed
+        self.charge_used_As = 0.0
+        self._wake = None
+        self._task = None
+        self.overruns = 0
+        self.answered_in_time = 0     # steps whose command answered the previous state
+        self.answered_late = 0
+        self.server = MavlinkServer(self, signing_key)
+
+    # ------------------------------------------------------------------
+    # front ends
+    def add_link(self, transport, kind: str = "onboard", name: str | None = None):
+        """Serve MAVLink on ``transport`` ("onboard": the offboard API link,
+        served first, at high rate; "gcs": a ground station's)."""
+        return self.server.add_link(transport, kind, name)
+
+    @property
+    def endpoints(self):
+        return self.server.endpoints
+
+    # ------------------------------------------------------------------
+    # state a front end reads
+    @property
+    def armed(self) -> bool:
+        return self.commander.armed
+
+    @property
+    def mode(self) -> Mode:
+        return self.commander.mode
+
+    @property
+    def mode_name(self) -> str:
+        return self.commander.mode.value
+
+    @property
+    def failsafe(self) -> bool:
+        return self.commander.failsafe
+
+    @property
+    def landed(self) -> bool:
+        return self._landed
+
+    def now_us(self) -> int:
+        if self.running:
+            return self._run_start_us + int(round(self.k * self.Ts * 1e6))
+        return self._frozen_at_us + int((time.monotonic() - self._frozen_at_wall) * 1e6)
+
+    def rotor_thrust(self) -> np.ndarray:
+        return self.plant.rotor_thrust
+
+    # ------------------------------------------------------------------
+    # commander glue
+    def _commander_params(self) -> CommanderParams:
+        p = self.params
+        return CommanderParams(offboard_loss_timeout_s=float(p["COM_OF_LOSS_T"]),
+                               offboard_loss_action=int(p["COM_OBL_RC_ACT"]),
+                               disarm_land_s=float(p["COM_DISARM_LAND"]),
+                               disarm_preflight_s=float(p["COM_DISARM_PRFLT"]),
+                               rc_available=False)
+
+    def _on_param_set(self, name: str, value) -> None:
+        self.commander.params = self._commander_params()
+
+    def _event(self, text: str, level: str = INFO) -> None:
+        t = self.now_us() * 1e-6
+        self.events.append((t, text))
+        log.info("[%.3f] %s", t, text)
+        self.server.statustext(text, level)
+
+    def _on_change(self) -> None:
+        c = self.commander
+        if c.mode is not self._nav_mode:
+            self._nav_mode = c.mode
+            self.nav.enter(c.mode, self.x)
+        self.server.send_heartbeats()
+        self._poke()
+
+    def _poke(self) -> None:
+        if self._wake is not None:
+            self._wake.set()
+
+    def command_accepted(self) -> None:
+        """An ARM or mode change was ACKed ACCEPTED: the flight may start now
+        (state k = 0 follows the ACK)."""
+        if self.commander.armed and not self.running:
+            self._start_running()
+
+    # ------------------------------------------------------------------
+    # setpoints from any front end
+    def setpoint(self, kind: int) -> None:
+        self.commander.note_setpoint(kind, self.now_us())
+
+    def actuator_command(self, controls6, time_usec: int) -> str:
+        """Rotor commands in [0, 1] (checked by the front end); in lockstep the
+        one that answers the last published state steps the physics."""
+        tu = int(time_usec)
+        if tu and self._cmd_time_us:
+            if tu == self._cmd_time_us:
+                return CMD_DUPLICATE
+            if tu < self._cmd_time_us:
+                return CMD_OUT_OF_ORDER
+        self._cmd[:] = controls6
+        if tu:
+            self._cmd_time_us = tu
+        self.setpoint(SP_ACTUATOR)
+        if self.lockstep and self.running and tu == self.last_state_us and self.commander.actuator_driven():
+            self._answered = True
+            self._last_answered_wall = time.monotonic()
+            self._step()
+        return CMD_USED
+
+    # ------------------------------------------------------------------
+    # the run loop
+    async def run(self) -> None:
+        loop = asyncio.get_running_loop()
+        self._wake = asyncio.Event()
+        self._task = asyncio.current_task()
+        self.server.attach(loop)
+        # everything imported and compiled so far is permanent: a full
+        # collection must not scan it in the middle of a control period
+        gc.collect()
+        gc.freeze()
+        self._frozen_at_wall = time.monotonic()
+        try:
+            while True:
+                wait = self._tick_loop()
+                if wait <= 0:
+                    await asyncio.sleep(0)
+                    continue
+                self._wake.clear()
+                try:
+                    await asyncio.wait_for(self._wake.wait(), wait)
+                except asyncio.TimeoutError:
+                    pass
+        finally:
+            self.server.close()
+            self._task = None
+
+    def _tick_loop(self) -> float:
+        """Do what is due now; return how long to wait (s)."""
+        wall = time.monotonic()
+        if not self.running:
+            self.commander.update(self.now_us(), landed=self._landed)
+            return min(0.05, self.server.service())
+        if not self.lockstep:
+            n = 0
+            while self.running and wall >= self._rt_wall0 + (self.k + 1) * self.Ts:
+                if n == 10:   # too far behind: resync, never run away
+                    self.overruns += 1
+                    self._rt_wall0 = wall - self.k * self.Ts
+                    break
+                self._step()
+                n += 1
+            left = self._rt_wall0 + (self.k + 1) * self.Ts - time.monotonic()
+            # epoll sleeps in whole milliseconds: sleep to 1 ms before the
+            # step, then poll (I/O keeps being served) until it is due
+            return left - 0.001 if left > 0.0015 else 0.0
+        if self.commander.actuator_driven():
+            # waiting for the command that answers the last state
+            late = wall - max(self._last_answered_wall, self._last_publish_wall if self._answered else 0.0)
+            # the first answer of a flight may wait for the client's first control step
+            grace = self.lockstep_grace_s if self._cmd_time_us else max(1.0, self.lockstep_grace_s)
+            if late < grace:
+                return grace - late
+            self._answered = False    # free-running until a command answers a state again
+            if wall - self._last_step_wall >= self.Ts:
+                self._step()
+            return max(0.0, self._last_step_wall + self.Ts - time.monotonic())
+        # the autopilot flies (or the vehicle falls): as fast as possible
+        self._step()
+        return 0.0
+
+    # ------------------------------------------------------------------
+    # physics
+    def _start_running(self) -> None:
+        if self.running:
+            return
+        now = self.now_us()
+        self._run_start_us = max(now, self.last_state_us + 1)
+        self.k = 0
+        self.running = True
+        wall = time.monotonic()
+        self._rt_wall0 = wall
+        self._last_step_wall = wall
+        self._last_answered_wall = wall
+        self._answered = True
+        self._event(f"physics running (t0 = {self._run_start_us} us)")
+        self._publish_state()
+
+    def _freeze(self) -> None:
+        now = self.now_us()
+        self.running = False
+        self._frozen_at_us = now
+        self._frozen_at_wall = time.monotonic()
+        self._event("on the ground, disarmed: physics frozen")
+
+    def _rotor_thrust(self) -> np.ndarray:
+        c = self.commander
+        if not c.armed:
+            return np.zeros(6)
+        if c.mode is Mode.OFFBOARD and c.sp_kind == SP_ACTUATOR:
+            return self.plant.thrust_from_commands(self._cmd)
+        return self.nav.thrust(c.mode, self.x, self.Ts)
+
+    def _step(self) -> None:
+        if self.commander.actuator_driven():
+            # did the command for the state we published come back in time?
+            if self._cmd_time_us == self.last_state_us:
+                self.answered_in_time += 1
+            else:
+                self.answered_late += 1
+        pl = self.plant
+        lam = self._rotor_thrust()
+        pl.advance(lam, self.Ts)
+        self.charge_used_As += (0.3 + 0.45 * float(pl.rotor_thrust.sum())) * self.Ts
+        self.k += 1
+        self.steps_total += 1
+        self._last_step_wall = time.monotonic()
+        self.x = self.sensor.measure(self.k * self.Ts, pl.pos, pl.vel, pl.R, pl.omega)
+        self.fields = odometry_fields(self.x)
+        self._publish_state()
+        self._supervise()
+
+    def _publish_state(self) -> None:
+        now = self.now_us()
+        self.last_state_us = now
+        if self.record_truth:
+            self._truth[now] = self.probe.sample_plant(np.full(TR_SIZE, np.nan))
+        self._last_publish_wall = time.monotonic()
+        self.server.state_published()
+
+    def truth_for(self, time_usec: int) -> np.ndarray | None:
+        """The plant's truth row (offboard.sim TR_* layout, plant half) at the
+        state stamped ``time_usec``; rows are handed out once."""
+        return self._truth.pop(time_usec, None)
+
+    # ------------------------------------------------------------------
+    # land detector, take-off completion, the commander's supervision
+    def _supervise(self) -> None:
+        now = self.now_us()
+        pl = self.plant
+        v = pl.ps[3:6]
+        at_rest = pl.on_ground and v[0] * v[0] + v[1] * v[1] + v[2] * v[2] < 0.04
+        if at_rest:
+            if self._landed_since_us is None:
+                self._landed_since_us = now
+            if not self._landed and now - self._landed_since_us > 300_000:
+                self._landed = True
+                if self.armed:
+                    self._event("Landing detected")
+        else:
+            self._landed_since_us = None
+            if self._landed and not pl.on_ground:
+                self._landed = False
+        self.nav.landed = self._landed
+        c = self.commander
+        if c.armed and c.mode is Mode.AUTO_TAKEOFF and self.nav.takeoff_done(self.x):
+            c.auto_transition(Mode.AUTO_LOITER, now, "takeoff complete")
+        c.update(now, landed=self._landed)
+        if not c.armed and self._landed and now - (self._landed_since_us or now) > 1_000_000:
+            self._freeze()
+
+    def stop(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+
+
+__all__ = ["Autopilot", "CMD_USED", "CMD_DUPLICATE", "CMD_OUT_OF_ORDER", "CRITICAL", "INFO", "WARNING"]
