@@ -36,8 +36,9 @@ from .params import INT32, ParamError
 
 SYSID, COMPID = 1, 1
 FORCE_DISARM_MAGIC = 21196
-GCS_BUDGET_DATAGRAMS = 8        # per round of the GCS task ...
-GCS_ROUND_S = 0.002             # ... every 2 ms: at most 4000 datagrams/s of GCS input are parsed
+GCS_BUDGET_DATAGRAMS = 4        # per round of the GCS task ...
+GCS_ROUND_S = 0.002             # ... every 2 ms: at most 2000 datagrams/s of GCS input are parsed (a GCS
+                                # needs ~100/s; the rest waits in the socket buffer or is dropped by the kernel)
 
 _SETPOINT_IDS = {mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: SP_ACTUATOR,
                  mav.MAVLINK_MSG_ID_SET_POSITION_TARGET_LOCAL_NED: SP_POSITION,
@@ -48,6 +49,7 @@ _RESULT = {Result.ACCEPTED: mav.MAV_RESULT_ACCEPTED, Result.TEMPORARILY_REJECTED
            Result.FAILED: mav.MAV_RESULT_FAILED}
 _SEVERITY = {"info": mav.MAV_SEVERITY_INFO, WARNING: mav.MAV_SEVERITY_WARNING, CRITICAL: mav.MAV_SEVERITY_CRITICAL}
 _STATUSTEXT_LEN = 50
+_FTP_NAK, _FTP_ERR_UNKNOWN_COMMAND = 129, 7
 
 
 def encode_param_value(value, ptype: str) -> float:
@@ -222,6 +224,9 @@ class MavlinkServer:
                      mav.MAVLINK_MSG_ID_MISSION_COUNT):
             if self._addressed(ls, m):
                 self._on_mission(ls, m, mid)
+        elif mid == mav.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
+            if m.target_system in (0, SYSID) and m.target_component in (0, COMPID):
+                self._ftp_nak(ls, m)
         elif mid == mav.MAVLINK_MSG_ID_TIMESYNC:
             if m.tc1 == 0:          # a request: answer with our clock (ns)
                 ls.ep.send(mav.MAVLink_timesync_message(self.ap.now_us() * 1000, m.ts1))
@@ -412,6 +417,18 @@ class MavlinkServer:
             self.ap._event(str(e), WARNING)
             self._param_error(ls, m, raw_id[:16], params.index(name), mav.MAV_PARAM_ERROR_VALUE_OUT_OF_RANGE)
         ls.ep.send(self._param_value(name))
+
+    # -- MAVLink FTP: none here; a NAK at once lets a client fall back ------
+    def _ftp_nak(self, ls: _LinkState, m) -> None:
+        req = bytes(m.payload[:12])
+        if len(req) < 12:
+            return
+        seq, session, opcode = struct.unpack_from("<HBB", req)
+        if opcode >= 128:          # an ACK/NAK from a client: nothing to answer
+            return
+        head = struct.pack("<HBBBBBBI", (seq + 1) & 0xFFFF, session, _FTP_NAK, 1, opcode, 0, 0, 0)
+        payload = list(head + bytes((_FTP_ERR_UNKNOWN_COMMAND,))) + [0] * (251 - 13)
+        ls.ep.send(mav.MAVLink_file_transfer_protocol_message(0, m.get_srcSystem(), m.get_srcComponent(), payload))
 
     # -- mission: this vehicle carries none --------------------------------
     def _on_mission(self, ls: _LinkState, m, mid: int) -> None:
