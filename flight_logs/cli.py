@@ -208,3 +208,8 @@ def add_log_commands(subparsers) -> None:
     p.add_argument("file", help="a .ulg file")
     p.add_argument("--csv", metavar="DIR", required=True, help="output directory")
     p.set_defaults(func=log_export_main)
+
+
+def add_log_parser(p: argparse.ArgumentParser) -> None:
+    """`hexa log ACTION ...` on parser ``p``."""
+    add_log_commands(p.add_subparsers(dest="log_cmd", metavar="ACTION", required=True))

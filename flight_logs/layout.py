@@ -20,8 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from offboard.control import controller as C
-from offboard.sim import (TR_EENV, TR_FN, TR_HSPR, TR_KE, TR_LAM, TR_PENV, TR_POS, TR_QUAT,
-                          TR_SIZE, TR_STORAGE, TR_VEL, TR_W)
+from sitl.world import TR_EENV, TR_FN, TR_HSPR, TR_KE, TR_LAM, TR_PENV, TR_POS, TR_QUAT, TR_SIZE, TR_STORAGE, TR_VEL, TR_W
 
 #: version of this table; stored in every log as info ``hexa_log_format``
 FORMAT_VERSION = 1

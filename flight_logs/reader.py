@@ -96,7 +96,7 @@ def read_flight(path: str | os.PathLike) -> LoggedFlight:
     from offboard.config import ConfigError, config_from_dict
     from offboard.flight import FlightRecord
     from offboard.mission import _build_scenario
-    from offboard.sim import TR_SIZE
+    from sitl.world import TR_SIZE
 
     p = os.fspath(path)
     u = open_ulog(p)
@@ -196,7 +196,7 @@ def summary_from_log(flight: LoggedFlight) -> dict:
     truth (a real flight) the passivity figures are None: they need the
     power the environment delivered."""
     from flight_logs.summary import summarize
-    from offboard.sim import series_from_record
+    from sitl.world import series_from_record
 
     cfg, info = flight.cfg, flight.info
     Ts = 1.0 / flight.rate_hz

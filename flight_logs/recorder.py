@@ -336,7 +336,7 @@ class ULogSink:
                  batch_s: float = 0.1, flush_interval_s: float = 0.25,
                  max_buffer_bytes: int = 16 << 20, on_warning: Callable[[str], None] | None = None,
                  sys_name: str = "hexa-interaction", start_time: float | None = None):
-        from offboard.sim import effective_config
+        from offboard.mission import effective_config
         self.cfg = cfg = _redacted(effective_config(cfg, scenario))
         self.scenario = scenario
         self.path = os.fspath(path)

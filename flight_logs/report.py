@@ -146,7 +146,7 @@ def _new(nrows, title, height=5.5):
 
 def _force_figure(flight: LoggedFlight):
     from offboard.control.controller import O_FEST, R_FCMD, R_TRACK
-    from offboard.sim import TR_FN
+    from sitl.world import TR_FN
     rec = flight.record
     t = rec.view("t")
     track = rec.view("ref")[:, R_TRACK] > 0.5
@@ -178,7 +178,7 @@ def _force_figure(flight: LoggedFlight):
 
 def _energy_figure(flight: LoggedFlight):
     from flight_logs.summary import active_generation, energy_excess
-    from offboard.sim import TR_EENV, TR_STORAGE
+    from sitl.world import TR_EENV, TR_STORAGE
     rec = flight.record
     t = rec.view("t")
     dt = 1.0 / flight.rate_hz

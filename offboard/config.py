@@ -21,8 +21,7 @@ from typing import Any
 import numpy as np
 
 
-class ConfigError(ValueError):
-    """Bad configuration or scenario: the message is one line, names the key."""
+from .errors import ConfigError  # noqa: E402,F401 - re-exported: config is where it is raised
 
 
 def _f(default, unit: str, doc: str, check=None):

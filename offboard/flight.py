@@ -16,9 +16,12 @@ STATE_COLS = 13       # x: pos(3) quat(4) vel(3) omega(3)
 class FlightRecord:
     """Growable column store of the flight, one row per control period."""
 
-    def __init__(self, n_truth: int, capacity: int = 4096):
+    def __init__(self, n_truth: int = 0, capacity: int = 4096, truth_fields: dict | None = None):
         self.n = 0
         self.n_truth = n_truth
+        # name -> first column of the truth row, given by whoever supplies the
+        # truth (the harness); empty on a real vehicle
+        self.truth_fields = dict(truth_fields or {})
         self._alloc(capacity)
 
     def _alloc(self, cap):

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError, VehicleConfig, _f, _fl, apply_set, build, length, non_negative, positive, read_toml
+from .config import (ConfigError, VehicleConfig, _f, _fl, apply_set, build, config_from_dict, deep_merge, length,
+                     non_negative, positive, read_toml, to_dict)
 from .control.controller import R_DIR, R_FCMD, R_PC, R_RC, R_SIZE, R_TARE, R_TRACK
 from .geometry import euler_to_rot
 
@@ -143,14 +144,11 @@ def load_scenario(name_or_path: str, sets: list[str] = ()) -> Scenario:
     return _build_scenario(data)
 
 
-def walls_array(sc: Scenario) -> np.ndarray:
-    from sitl.physics.contact import W_SIZE
-    rows = []
-    for w in sc.walls:
-        n = np.asarray(w.normal, float)
-        n /= np.linalg.norm(n)
-        rows.append(np.r_[w.point_m, n, w.stiffness_N_m, w.damping_Ns_m, w.friction, w.velocity_m_s, w.t_on_s, w.t_off_s])
-    return np.asarray(rows, float).reshape(-1, W_SIZE)
+def effective_config(cfg, sc: Scenario):
+    """The scenario's [config] table applies on top of the user's config."""
+    if not sc.config:
+        return cfg
+    return config_from_dict(deep_merge(to_dict(cfg), sc.config))
 
 
 class Mission:

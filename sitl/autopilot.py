@@ -62,7 +62,8 @@ from offboard.mavlink.codec import (PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_MAIN_ALT
                                     PX4_MAIN_OFFBOARD, PX4_MAIN_POSCTL, all_finite, odometry_fields,
                                     px4_custom_mode, px4_mode_name)
 from offboard.mavlink.links import MavlinkEndpoint, Transport
-from offboard.sim import TR_SIZE, TruthProbe, effective_config, make_plant
+from offboard.mission import effective_config
+from sitl.world import TR_SIZE, TruthProbe, make_plant
 from sitl.physics.sensors import FusedStateSensor
 
 log = logging.getLogger("hexa.plant")
@@ -399,7 +400,7 @@ class Autopilot:
         self._service(now, stepped=True)
 
     def truth_for(self, time_usec: int) -> np.ndarray | None:
-        """The plant's truth row (offboard.sim TR_* layout, plant half) at the
+        """The plant's truth row (sitl.inproc TR_* layout, plant half) at the
         state stamped ``time_usec``; rows are handed out once."""
         return self._truth.pop(time_usec, None)
 

@@ -6,7 +6,8 @@ import pytest
 from offboard.config import load_config
 from offboard.control.controller import O_ET
 from offboard.mission import load_scenario
-from offboard.sim import TR_EENV, TR_FN, TR_STORAGE, run_inproc
+from sitl.world import TR_EENV, TR_FN, TR_STORAGE
+from sitl.inproc import run_inproc
 from flight_logs.summary import energy_excess
 
 

@@ -30,7 +30,9 @@ from flight_logs.ulog import ULogWriter
 from offboard.config import load_config
 from offboard.control import controller as C
 from offboard.mission import load_scenario
-from offboard.sim import TR_SIZE, effective_config, run_inproc
+from offboard.mission import effective_config
+from sitl.world import TR_SIZE
+from sitl.inproc import run_inproc
 
 REPO = Path(__file__).resolve().parents[1]
 RATE = 250.0
@@ -194,7 +196,7 @@ def test_log_report_gives_the_same_figures_as_the_flights_summary(flight, tmp_pa
 
 
 def test_a_sim_over_mavlink_udp_logs_the_same_summary_and_replays_bit_for_bit(tmp_path):
-    sim_link = pytest.importorskip("offboard.sim_link")
+    sim_link = pytest.importorskip("sitl.linked")
     cfg = load_config()
     sc = load_scenario("paper-sim", ["scenario.duration_s=3"])
     sink = ULogSink.for_flight(cfg, sc, transport="udp", log_dir=tmp_path)
@@ -293,7 +295,7 @@ CHILD = """
 import sys, time
 from offboard.config import load_config
 from offboard.mission import load_scenario
-from offboard.sim import run_inproc
+from sitl.inproc import run_inproc
 from flight_logs.recorder import ULogSink
 
 class RealTime:
@@ -465,7 +467,7 @@ def test_tlog_hook_records_raw_mavlink_packets(tmp_path):
 
 
 def test_recorder_benchmark_reports_the_cost_on_the_control_thread():
-    from flight_logs.bench_recorder import run
+    from sitl.bench.recorder import run
     r = run(seconds=4.0, speed=20.0)
     assert r["recorder_median_us_per_period"] <= 5.0
     assert r["burst_recorder_trimmed_mean_us_per_period"] <= 5.0

@@ -12,8 +12,8 @@ from pymavlink.dialects.v20 import common as mav
 
 from offboard.config import load_config
 from offboard.mission import load_scenario
-from offboard.sim import run_inproc
-from offboard.sim_link import fly_linked, summarize_linked
+from sitl.inproc import run_inproc
+from sitl.linked import fly_linked, summarize_linked
 
 from link_faults import FaultyTransport, msgid
 from test_link_sim import assert_same_flight

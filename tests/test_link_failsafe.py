@@ -9,7 +9,7 @@ import pytest
 
 from offboard.config import load_config
 from offboard.mission import load_scenario
-from offboard.sim_link import fly_linked
+from sitl.linked import fly_linked
 
 from link_faults import FaultyTransport
 

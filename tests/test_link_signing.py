@@ -9,8 +9,8 @@ import pytest
 from offboard.config import load_config
 from offboard.mavlink.links import LinkError, load_signing_key
 from offboard.mission import load_scenario
-from offboard.sim import run_inproc
-from offboard.sim_link import fly_linked, run_sim
+from sitl.inproc import run_inproc
+from sitl.linked import fly_linked, run_sim
 
 from test_link_sim import assert_same_flight
 

@@ -9,8 +9,8 @@ import pytest
 
 from offboard.config import load_config
 from offboard.mission import load_scenario
-from offboard.sim import run_inproc
-from offboard.sim_link import run_sim
+from sitl.inproc import run_inproc
+from sitl.linked import run_sim
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 

@@ -9,11 +9,11 @@ import io
 
 import pytest
 
-from offboard.app import add_fly_arguments, fly_main
+from offboard.app.fly import add_fly_arguments, fly_main
 from offboard.config import load_config
 from offboard.mavlink.links import LinkError, LinkSpec, UdpTransport, parse_url
 from offboard.mission import load_scenario
-from offboard.sim_link import fly_linked
+from sitl.linked import fly_linked
 from offboard.status import add_status_arguments, gather_status, mavsdk_url, status_main
 from sitl.autopilot import Autopilot
 from sitl.runner import add_plant_arguments, plant_main

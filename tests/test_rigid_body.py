@@ -61,7 +61,8 @@ def test_rotor_thrust_follows_a_first_order_lag_with_the_configured_time_constan
 
 
 def test_wall_contact_reports_normal_force_and_environment_power():
-    from offboard.mission import load_scenario, walls_array
+    from offboard.mission import load_scenario
+    from sitl.world import walls_array
     c = Config()
     sc = load_scenario("paper-sim")
     pl = Plant(c.vehicle, c.sim, walls_array(sc))

@@ -17,8 +17,10 @@ import numpy as np
 import pytest
 
 from offboard.mission import load_scenario
-from offboard.sweep import (GROUPS, add_arguments, load_spec, make_cases, rerun_case, run_sweep, save_case,
-                            sweep_main, to_scenario_sets)
+from sitl.sweep.cases import make_cases, save_case, to_scenario_sets
+from sitl.sweep.cli import add_arguments, sweep_main
+from sitl.sweep.runner import rerun_case, run_sweep
+from sitl.sweep.spec import GROUPS, load_spec
 
 SENSOR = ("sensor_noise_scale", "sensor_latency_s")
 TANK = ("tank:wrench-only", "tank:paper")

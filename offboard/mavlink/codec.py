@@ -1,7 +1,7 @@
 """What crosses the MAVLink boundary, as pure functions (no I/O).
 
 One place decides how the 13-float state the controller reads maps to
-ODOMETRY fields and back, so the in-process loop (``offboard.sim``) and the
+ODOMETRY fields and back, so the in-process loop (``sitl.inproc``) and the
 real link quantise identically.
 
 ODOMETRY (#331): ``frame_id`` MAV_FRAME_LOCAL_NED for the pose, ``child_frame_id``

@@ -44,6 +44,14 @@ def format_line(r: Received, as_json: bool) -> str:
     return f"{r.key} {body}"
 
 
+def add_telemetry_commands(p: argparse.ArgumentParser) -> None:
+    """`hexa telemetry ACTION ...` on parser ``p``."""
+    sub = p.add_subparsers(dest="telemetry_cmd", metavar="ACTION", required=True)
+    e = sub.add_parser("echo", help="print live samples (KEY: hexa/** by default, or a vehicle id)")
+    add_arguments(e)
+    e.set_defaults(func=echo_main)
+
+
 def echo_main(args: Optional[argparse.Namespace | Sequence[str]] = None) -> int:
     """Run the echo; returns the process exit code (0 on Ctrl-C)."""
     if args is None or not isinstance(args, argparse.Namespace):

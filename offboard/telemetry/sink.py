@@ -32,10 +32,13 @@ class TelemetrySink:
         self._h0 = None
 
     def on_row(self, rec, i: int) -> None:
-        truth = rec.truth[i]
-        from ..sim import TR_EENV, TR_FN, TR_STORAGE   # column layout of the sim's truth
-        if self._h0 is None and not math.isnan(truth[TR_STORAGE]):
-            self._h0 = (truth[TR_STORAGE], truth[TR_EENV])
+        # truth (simulation only) by the names its supplier gave its columns
+        tf, truth = rec.truth_fields, rec.truth[i]
+        storage = float(truth[tf["storage"]]) if "storage" in tf else math.nan
+        e_env = float(truth[tf["e_env"]]) if "e_env" in tf else math.nan
+        f_true = float(truth[tf["f_n"]]) if "f_n" in tf else math.nan
+        if self._h0 is None and not math.isnan(storage):
+            self._h0 = (storage, e_env)
         now = time.monotonic()
         if now < self._next:
             return
@@ -45,10 +48,10 @@ class TelemetrySink:
         pub = self.pub.publish
         pub(State(t, x[0:3].tolist(), x[3:7].tolist(), x[7:10].tolist(), x[10:13].tolist()))
         track = r[R_TRACK] > 0.5
-        pub(Force(t, float(r[R_FCMD]) if track else 0.0, float(o[O_FEST]), float(truth[TR_FN]), bool(track)))
+        pub(Force(t, float(r[R_FCMD]) if track else 0.0, float(o[O_FEST]), f_true, bool(track)))
         excess = math.nan
         if self._h0 is not None:
-            excess = float(truth[TR_STORAGE] - self._h0[0] - (truth[TR_EENV] - self._h0[1]))
+            excess = storage - self._h0[0] - (e_env - self._h0[1])
         pub(Energy(t, float(o[O_ET]), self.e_min, self.e_max, float(o[O_HCL]), float(o[O_HOBS]),
                    int(o[O_ALPHA] > 0.5), int(o[O_BETA] > 0.5), excess))
         pub(Rotors(t, o[O_LAM:O_LAM + 6].tolist(), o[O_CMD:O_CMD + 6].tolist(), self.lam_max, int(o[O_SAT])))

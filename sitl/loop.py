@@ -17,12 +17,12 @@ import numpy as np
 from sitl.physics.sensors import sensor_sample
 from sitl.physics.vehicle import Q_MASS, T_FN, T_PENV, X_EENV, X_LAM, X_P, X_R, X_V, X_W, kinetic_energy, plant_advance
 
-from ._jit import njit
-from .airframe import command_to_thrust
-from .control.controller import O_CMD, O_ET, O_HOBS, S_PC, S_RC, controller_step
-from .control.spring import spring_energy
-from .geometry import mtv, mv, quat_to_rot, rot_to_quat
-from .mavlink.codec import decode_odometry, encode_odometry
+from offboard._jit import njit
+from offboard.airframe import command_to_thrust
+from offboard.control.controller import O_CMD, O_ET, O_HOBS, S_PC, S_RC, controller_step
+from offboard.control.spring import spring_energy
+from offboard.geometry import mtv, mv, quat_to_rot, rot_to_quat
+from offboard.mavlink.codec import decode_odometry, encode_odometry
 
 # truth row layout (the controller never reads these)
 TR_POS, TR_VEL, TR_QUAT, TR_W = 0, 3, 6, 10

@@ -1,15 +1,17 @@
-"""The offboard app (asyncio): the flight computer behind a MAVLink link.
+"""The flight session (asyncio): the flight computer behind a link to the
+autopilot (:class:`~offboard.app.link.AutopilotLink`: MAVLink or PX4's zenoh
+bridge -- the session cannot tell them apart).
 
-Sequence: wait for the autopilot's heartbeat -> ODOMETRY at the control rate
+Sequence: wait for the autopilot's heartbeat -> the fused state at the control rate
 -> preflight checks (config, state rate, estimator alive and finite, thrust
 margin, start pose) -> stream rotor commands (PX4 wants a setpoint stream
 before OFFBOARD) -> OFFBOARD -> (confirm) -> arm -> fly the scenario -> hold
 with tracking off, backed away from the surface -> AUTO_LAND -> disarmed.
 
-The control loop is driven by ODOMETRY: every new state gets exactly one
-``FlightComputer.tick`` and one SET_ACTUATOR_CONTROL_TARGET (whose
-``time_usec`` echoes the state's, so a lockstep plant knows which state it
-answers), sent from the link's reader callback before anything is recorded.
+The control loop is driven by the fused state: every new state gets exactly
+one ``FlightComputer.tick`` and one rotor command (whose ``time_usec`` echoes
+the state's, so a lockstep plant knows which state it answers), sent from the
+link's reader callback before anything is recorded.
 The flight's t = 0 is the first state after the ACK that made the vehicle
 armed in OFFBOARD; state k of the flight has t = k Ts.
 
@@ -25,32 +27,27 @@ disarm; a second SIGINT lands at once.
 """
 from __future__ import annotations
 
-import argparse
 import asyncio
 import gc
 import logging
-import signal
-import sys
 import time
 from array import array
 from dataclasses import dataclass, field
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mav
 
-from .airframe import thrust_to_command
-from .config import ConfigError, load_config
-from .control.controller import O_CMD, R_DIR, R_FCMD, R_PC, R_RC, R_SIZE, R_TRACK
-from .flight import FlightComputer, FlightRecord
-from .geometry import quat_is_valid, quat_to_rot
-from .mavlink.codec import PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, checked_state_from_odometry, px4_mode_name
-from .mavlink.links import LinkError, MavlinkEndpoint, load_signing_key, open_endpoint
-from .mission import Scenario, load_scenario
-from .sim import TR_SIZE, complete_truth, effective_config
+from offboard.airframe import thrust_to_command
+from offboard.control.controller import O_CMD, R_DIR, R_FCMD, R_PC, R_RC, R_SIZE, R_TRACK
+from offboard.flight import FlightComputer, FlightRecord
+from offboard.geometry import quat_to_rot
+from offboard.mission import Scenario, effective_config
+
+from .link import (CMD_ARM, CMD_DISARM, CMD_LAND, CMD_OFFBOARD, CMD_STATE_RATE, LANDED_ON_GROUND, RESULT_ACCEPTED,
+                   AutopilotLink)
+from .watchdog import DUPLICATE, FRESH, STALE, StateWatchdog
 
 log = logging.getLogger("hexa.app")
 
-APP_SYSID, APP_COMPID = 1, mav.MAV_COMP_ID_ONBOARD_COMPUTER
 EXIT_CODES = {"completed": 0, "refused": 2, "failsafe": 3, "aborted": 4, "error": 1}
 
 
@@ -72,19 +69,19 @@ class AppResult:
 
 
 class OffboardApp:
-    """Fly ``scenario`` through ``endpoint``; ``sinks`` get ``on_row(rec, i)``.
+    """Fly ``scenario`` through ``link``; ``sinks`` get ``on_row(rec, i)``.
 
-    ``truth_source(time_usec)`` (simulation only) returns the plant's half of
-    the truth row of that state; ``confirm()`` (awaitable -> bool) is asked
+    ``truth_source`` (simulation only) supplies the truth row of each state:
+    ``width``, ``fields`` (name -> column) and ``row(time_usec, controller)``; ``confirm()`` (awaitable -> bool) is asked
     before the vehicle is taken over."""
 
-    def __init__(self, cfg, scenario: Scenario, endpoint: MavlinkEndpoint, *, sinks=(), truth_source=None,
+    def __init__(self, cfg, scenario: Scenario, link: AutopilotLink, *, sinks=(), truth_source=None,
                  confirm=None, state_timeout_s: float | None = None, heartbeat_timeout_s: float = 10.0,
                  exit_hold_s: float = 1.0, backoff_m: float = 0.1, land_timeout_s: float = 60.0,
                  prime_s: float = 1.2, link_lost_s: float = 5.0, command_timeout_s: float = 1.0):
         self.cfg = cfg = effective_config(cfg, scenario)
         self.sc = scenario
-        self.ep = endpoint
+        self.link = link
         self.sinks = list(sinks)
         self.truth_source = truth_source
         self.confirm = confirm
@@ -92,21 +89,18 @@ class OffboardApp:
         self.Ts = self.fc.Ts
         self.Ts_us = self.Ts * 1e6
         self.n_flight = int(round(scenario.duration_s / self.Ts))
-        self.rec = FlightRecord(TR_SIZE, capacity=self.n_flight + int(exit_hold_s / self.Ts) + 64)
+        ts = truth_source
+        self.rec = FlightRecord(ts.width if ts else 0, truth_fields=ts.fields if ts else None, capacity=self.n_flight + int(exit_hold_s / self.Ts) + 64)
         n_per = cfg.link.state_timeout_periods
-        self.max_gap_us = n_per * self.Ts_us
-        self.state_timeout_s = state_timeout_s if state_timeout_s is not None else n_per * self.Ts
+        self.watchdog = StateWatchdog(max_gap_us=n_per * self.Ts_us,
+                                      timeout_s=state_timeout_s if state_timeout_s is not None else n_per * self.Ts)
+        self.state_timeout_s = self.watchdog.timeout_s
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.exit_hold_periods = int(round(exit_hold_s / self.Ts))
         self.backoff_m = backoff_m
         self.land_timeout_s = land_timeout_s
         self.prime_s = prime_s
         self.stream_rate_hz = cfg.link.stream_rate_hz or self.fc.controller.rate_hz
-        # link-side state
-        self.target = None                 # (sysid, compid) of the autopilot
-        self.armed = False
-        self.custom_mode = 0
-        self.landed_state = mav.MAV_LANDED_STATE_UNDEFINED
         self.x = np.zeros(13)
         self._x_new = np.zeros(13)
         self.have_state = False
@@ -114,7 +108,6 @@ class OffboardApp:
         self._last_state_wall = 0.0
         self._n_states = 0
         self._arrivals = None
-        self._acks: dict[int, asyncio.Future] = {}
         self._start_on_ack = None          # command whose ACCEPTED ack starts the flight
         self._stop_on_ack = None           # command whose ACCEPTED ack ends commanding (AUTO_LAND)
         # flight state
@@ -139,8 +132,6 @@ class OffboardApp:
         self._flight_wall1 = None
         self.latency = array("q")
         self.sink_errors = 0
-        self._act = mav.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [0.0] * 8)
-        self._cmd_buf = [0.0] * 8
         self._prime_cmd = np.zeros(6)
 
     # ------------------------------------------------------------------
@@ -149,13 +140,16 @@ class OffboardApp:
             if getattr(snk, "status", "absent") is None:
                 snk.status = self.link_status
 
+    @property
+    def armed(self) -> bool:
+        return self.link.armed
+
     def link_status(self) -> dict:
         """Mode, armed, failsafe and link health, for the operator's telemetry."""
-        from .mavlink.codec import px4_mode_name
-        c = self.ep.counters
+        c = self.link.counters
         lat = self.latency
         now = time.monotonic()
-        return {"mode": px4_mode_name(self.custom_mode), "armed": bool(self.armed),
+        return {"mode": self.link.mode_name, "armed": bool(self.link.armed),
                 "failsafe": not self.commanding and self.stage == "flight",
                 "state_rate_hz": float(self.stream_rate_hz if self._n_states else 0.0),
                 "latency_ms": (lat[-1] / 1e6) if len(lat) else float("nan"),
@@ -180,100 +174,55 @@ class OffboardApp:
             self._hb_seen.set()
 
     # ------------------------------------------------------------------
-    # incoming
-    def _on_message(self, m) -> None:
-        mid = m.get_msgId()
-        if mid == mav.MAVLINK_MSG_ID_ODOMETRY:
-            self._on_odometry(m)
-        elif mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
-            self._on_heartbeat(m)
-        elif mid == mav.MAVLINK_MSG_ID_COMMAND_ACK:
-            self._on_ack(m)
-        elif mid == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            if self._from_target(m):
-                self.landed_state = m.landed_state
-        elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
-            if self._from_target(m):
-                self._event(f"autopilot: {m.text}")
+    # incoming (the link's callbacks)
+    def _on_link_event(self, text: str) -> None:
+        self._event(text)
 
-    def _from_target(self, m) -> bool:
-        return self.target is not None and m.get_srcSystem() == self.target[0] and m.get_srcComponent() == self.target[1]
+    def _on_text(self, text: str) -> None:
+        self._event(f"autopilot: {text}")
 
-    def _on_heartbeat(self, m) -> None:
-        if m.autopilot == mav.MAV_AUTOPILOT_INVALID:
-            return                                   # another companion or a GCS
-        if self.target is None:
-            self.target = (m.get_srcSystem(), m.get_srcComponent())
-            self._act.target_system, self._act.target_component = self.target
-            self._event(f"autopilot {self.target[0]}/{self.target[1]} found: {px4_mode_name(m.custom_mode)}, "
-                        f"{'armed' if m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED else 'disarmed'}")
-        elif not self._from_target(m):
-            return
-        armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
-        self.armed, self.custom_mode = armed, m.custom_mode
+    def _on_status(self) -> None:
+        lk = self.link
         self._last_hb_wall = time.monotonic()
         if self.stage in ("flight", "exit") and self.commanding and not self._land_requested:
-            main = (m.custom_mode >> 16) & 0xFF
-            if main != PX4_MAIN_OFFBOARD or not armed:
-                self._trip(f"the autopilot left OFFBOARD (now {px4_mode_name(m.custom_mode)}, "
-                           f"{'armed' if armed else 'disarmed'}): failsafe or pilot takeover")
+            if not lk.in_offboard or not lk.armed:
+                self._trip(f"the autopilot left OFFBOARD (now {lk.mode_name}, "
+                           f"{'armed' if lk.armed else 'disarmed'}): failsafe or pilot takeover")
         if self._hb_seen is not None:
             self._hb_seen.set()
 
-    def _on_ack(self, m) -> None:
-        if not self._from_target(m):
-            return
-        if m.target_system not in (0, APP_SYSID) or m.target_component not in (0, APP_COMPID):
-            self.ep.counters.rx_wrong_target += 1
-            return
-        if m.result == mav.MAV_RESULT_ACCEPTED:
-            if self._start_on_ack == m.command:
+    def _on_ack(self, cmd: str, result: int) -> None:
+        if result == RESULT_ACCEPTED:
+            if self._start_on_ack == cmd:
                 self._start_on_ack = None
                 self._begin_flight()
-            if self._stop_on_ack == m.command:
+            if self._stop_on_ack == cmd:
                 self._stop_on_ack = None
                 self.commanding = False
                 self.stage = "landing"
-        fut = self._acks.get(m.command)
-        if fut is not None and not fut.done():
-            fut.set_result(m.result)
 
-    def _on_odometry(self, m) -> None:
+    def _on_state(self, tu: int, x_in: np.ndarray, t_in: int) -> None:
         try:
-            self._control_step(m)
+            self._control_step(tu, x_in, t_in or time.perf_counter_ns())
         except Exception as e:  # noqa: BLE001 - never a crashed loop: stop commanding, say why
             self._trip(f"internal error in the control step ({e!r})")
             raise
 
-    def _control_step(self, m) -> None:
-        t_in = self.ep.rx_time_ns or time.perf_counter_ns()
-        c = self.ep.counters
-        if not self._from_target(m):
-            if self.target is not None:
-                c.rx_wrong_target += 1
-            return
-        tu = m.time_usec
-        x = self._x_new
-        if not checked_state_from_odometry(m, x):
-            c.rx_invalid += 1
-            why = "a non-unit quaternion" if not quat_is_valid(m.q) else "NaN/inf fields"
-            self.ep.warn("invalid state", "ODOMETRY at %d us with %s dropped", tu, why)
-            return
+    def _control_step(self, tu: int, x_in: np.ndarray, t_in: int) -> None:
         last = self._last_tu
-        if tu <= last:
-            if tu == last:
+        verdict, why = self.watchdog.check_state(tu, last, self.commanding, self._t0_us is not None)
+        if verdict != FRESH:
+            c = self.link.counters
+            if verdict == STALE:
+                self._trip(why)
+            elif verdict == DUPLICATE:
                 c.rx_duplicate += 1
-                return
-            if self.commanding and last - tu > self.max_gap_us:
-                self._trip(f"the state clock went backwards by {(last - tu) / 1e3:.1f} ms")
-                return
-            c.rx_out_of_order += 1
-            self.ep.warn("out of order", "ODOMETRY at %d us after %d us dropped", tu, last)
+            else:
+                c.rx_out_of_order += 1
+                self.link.warn("out of order", "state at %d us after %d us dropped", tu, last)
             return
-        if self.commanding and self._t0_us is not None and tu - last > self.max_gap_us:
-            self._trip(f"state stale: a {(tu - last) / 1e3:.1f} ms gap in the state stream "
-                       f"(limit {self.max_gap_us / 1e3:.1f} ms)")
-            return
+        x = self._x_new
+        x[:] = x_in
         self._last_tu = tu
         self._last_state_wall = time.monotonic()
         self._n_states += 1
@@ -301,18 +250,12 @@ class OffboardApp:
             if k - self._exit_k0 >= self.exit_hold_periods and not self._land_requested:
                 self._request_land()
         # -- the command goes out first --------------------------------
-        act, buf = self._act, self._cmd_buf
-        buf[0:6] = out[O_CMD:O_CMD + 6].tolist()
-        act.time_usec = tu
-        act.controls = buf
-        self.ep.send(act)
+        self.link.send_rotors(tu, out[O_CMD:O_CMD + 6])
         self.latency.append(time.perf_counter_ns() - t_in)
         # -- then the record ------------------------------------------
         truth = None
         if self.truth_source is not None:
-            truth = self.truth_source(tu)
-            if truth is not None:
-                complete_truth(truth, fc.controller)
+            truth = self.truth_source.row(tu, fc.controller)
         rec = self.rec
         rec.append(t, phase, x, ref, out, truth)
         if self.stage == "flight":
@@ -354,13 +297,12 @@ class OffboardApp:
 
     def _request_land(self) -> None:
         self._land_requested = True
-        self._stop_on_ack = mav.MAV_CMD_DO_SET_MODE
+        self._stop_on_ack = CMD_LAND
         asyncio.get_running_loop().create_task(self._land_command())
 
     async def _land_command(self) -> None:
-        res = await self._command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                  PX4_MAIN_AUTO, PX4_AUTO_LAND)
-        if res != mav.MAV_RESULT_ACCEPTED:
+        res = await self._command(CMD_LAND)
+        if res != RESULT_ACCEPTED:
             # stop anyway: the autopilot's offboard-loss failsafe lands it
             self._event(f"AUTO_LAND not accepted ({res}): stopping the commands, the autopilot's failsafe lands",
                         logging.WARNING)
@@ -390,33 +332,15 @@ class OffboardApp:
 
     # ------------------------------------------------------------------
     # outgoing
-    def _send_heartbeat(self) -> None:
-        self.ep.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
-                                                   0, 0, mav.MAV_STATE_ACTIVE, 3))
-
     async def _heartbeat_loop(self) -> None:
         while True:
-            self._send_heartbeat()
+            self.link.send_heartbeat()
             await asyncio.sleep(1.0)
 
-    async def _command(self, cmd: int, *params, retries: int = 3, timeout: float | None = None) -> int | None:
-        """COMMAND_LONG with retries; the ACK's result (None: no answer)."""
+    async def _command(self, cmd: str, *params, retries: int = 3, timeout: float | None = None) -> int | None:
+        """A vehicle command with retries; the autopilot's result (None: no answer)."""
         timeout = self.command_timeout_s if timeout is None else timeout
-        p = list(params) + [float("nan")] * (7 - len(params))
-        p = [float(v) for v in p]
-        loop = asyncio.get_running_loop()
-        for attempt in range(retries):
-            fut = loop.create_future()
-            self._acks[cmd] = fut
-            ts, tc = self.target
-            self.ep.send(mav.MAVLink_command_long_message(ts, tc, cmd, attempt, *p))
-            try:
-                return await asyncio.wait_for(fut, timeout)
-            except asyncio.TimeoutError:
-                continue
-            finally:
-                self._acks.pop(cmd, None)
-        return None
+        return await self.link.command(cmd, *params, retries=retries, timeout=timeout)
 
     async def _prime_loop(self) -> None:
         """Rotor commands before OFFBOARD (PX4 rule): hover for the model at the
@@ -424,15 +348,13 @@ class OffboardApp:
         ctl = self.fc.controller
         a = ctl.airframe
         lam_hover = np.empty(6)
-        act = mav.MAVLink_set_actuator_control_target_message(0, 0, self.target[0], self.target[1], [0.0] * 8)
         while self._priming:
             R = quat_to_rot(self.x[3:7]) if self.have_state else np.eye(3)
             W = np.zeros(6)
             W[3:] = R.T @ np.array([0.0, 0.0, -self.cfg.vehicle.mass_kg * self.cfg.vehicle.gravity_m_s2])
             lam_hover, _ = a.allocate(W)
             thrust_to_command(lam_hover, a.lam_max, a.curve_k, self._prime_cmd)
-            act.controls = self._prime_cmd.tolist() + [0.0, 0.0]
-            self.ep.send(act)
+            self.link.send_rotors(0, self._prime_cmd)
             await asyncio.sleep(0.02)
 
     # ------------------------------------------------------------------
@@ -440,8 +362,10 @@ class OffboardApp:
     async def run(self) -> AppResult:
         loop = asyncio.get_running_loop()
         self._hb_seen = asyncio.Event()
-        self.ep.on_message = self._on_message
-        self.ep.attach(loop)
+        lk = self.link
+        lk.on_state, lk.on_status, lk.on_ack = self._on_state, self._on_status, self._on_ack
+        lk.on_text, lk.on_event = self._on_text, self._on_link_event
+        lk.attach(loop)
         tasks = [loop.create_task(self._heartbeat_loop())]
         status, message = "error", ""
         try:
@@ -465,36 +389,36 @@ class OffboardApp:
             self._priming = False
             for t in tasks:
                 t.cancel()
-            self.ep.on_message = None
+            lk.on_state = lk.on_status = lk.on_ack = lk.on_text = lk.on_event = None
         n = min(self.n_flight, self.rec.n)
         wall = ((self._flight_wall1 or 0.0) - (self._flight_wall0 or 0.0)) if self._flight_wall0 else 0.0
-        return AppResult(status, message, self.rec, n, list(self.events), self.ep.counters.as_dict(),
+        return AppResult(status, message, self.rec, n, list(self.events), lk.counters.as_dict(),
                          np.frombuffer(self.latency, dtype=np.int64).copy(), wall,
-                         landed_disarmed=(self._flight_wall0 is not None and not self.armed
-                                          and self.landed_state == mav.MAV_LANDED_STATE_ON_GROUND))
+                         landed_disarmed=(self._flight_wall0 is not None and not lk.armed
+                                          and lk.landed == LANDED_ON_GROUND))
 
     async def _connect(self) -> None:
-        self._event(f"waiting for an autopilot heartbeat on {self.ep.name}")
-        self._send_heartbeat()
+        self._event(f"waiting for an autopilot heartbeat on {self.link.name}")
+        self.link.send_heartbeat()
         t_end = time.monotonic() + self.heartbeat_timeout_s
-        while self.target is None:
+        while not self.link.found:
             if self._abort:
                 raise Refused("aborted by the operator before connecting")
             left = t_end - time.monotonic()
             if left <= 0:
-                raise Refused(f"no autopilot heartbeat on {self.ep.name} within {self.heartbeat_timeout_s:.0f} s")
+                raise Refused(f"no autopilot heartbeat on {self.link.name} within {self.heartbeat_timeout_s:.0f} s")
             self._hb_seen.clear()
             try:
                 await asyncio.wait_for(self._hb_seen.wait(), min(left, 0.5))
             except asyncio.TimeoutError:
-                self._send_heartbeat()
+                self.link.send_heartbeat()
 
     async def _preflight(self) -> None:
         self.stage = "preflight"
         rate = self.stream_rate_hz
-        res = await self._command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ODOMETRY, 1e6 / rate)
-        if res != mav.MAV_RESULT_ACCEPTED:
-            self._event(f"ODOMETRY rate request not accepted ({res}); checking what arrives", logging.WARNING)
+        res = await self._command(CMD_STATE_RATE, rate)
+        if res != RESULT_ACCEPTED:
+            self._event(f"state rate request not accepted ({res}); checking what arrives", logging.WARNING)
         # config sanity: thrust margin against hover at level attitude
         a = self.fc.controller.airframe
         W = np.zeros(6)
@@ -510,11 +434,11 @@ class OffboardApp:
         arr, self._arrivals = self._arrivals, None
         got = 1.0 / float(np.median(np.diff(arr))) if len(arr) > 5 else 0.0
         if not self.have_state:
-            raise Refused("no ODOMETRY from the autopilot: the estimator is not running (or not streamed)")
+            raise Refused("no fused state from the autopilot: the estimator is not running (or not streamed)")
         if got < 0.7 * rate:
-            raise Refused(f"ODOMETRY arrives at {got:.0f} Hz, the controller needs {rate:.0f} Hz")
+            raise Refused(f"the fused state arrives at {got:.0f} Hz, the controller needs {rate:.0f} Hz")
         if time.monotonic() - self._last_state_wall > 0.5:
-            raise Refused("the estimator stopped: no ODOMETRY for > 0.5 s")
+            raise Refused("the estimator stopped: no fused state for > 0.5 s")
         x = self.x
         if not np.all(np.isfinite(x)) or np.max(np.abs(x[0:3])) > 1e4:
             raise Refused("the estimate is not finite or not local (|position| > 10 km)")
@@ -530,7 +454,7 @@ class OffboardApp:
         FlightComputer(self.cfg, self.sc).tick(0.0, x.copy())
         gc.collect()
         gc.freeze()
-        self._event(f"preflight ok: ODOMETRY {got:.0f} Hz, thrust margin {margin:.1f} x hover, "
+        self._event(f"preflight ok: state {got:.0f} Hz, thrust margin {margin:.1f} x hover, "
                     f"end-effector {off:.2f} m from the first command frame")
 
     async def _take_over(self) -> None:
@@ -546,20 +470,19 @@ class OffboardApp:
         if self._abort:
             raise Refused("aborted by the operator before arming")
         self.stage = "arming"
-        main = (self.custom_mode >> 16) & 0xFF
-        if main != PX4_MAIN_OFFBOARD:
+        if not self.link.in_offboard:
             if self.armed:            # in the air already (pilot took off): this switch takes over
                 self._priming = False
-                self._start_on_ack = mav.MAV_CMD_DO_SET_MODE
-            res = await self._command(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_OFFBOARD, 0)
-            if res != mav.MAV_RESULT_ACCEPTED:
+                self._start_on_ack = CMD_OFFBOARD
+            res = await self._command(CMD_OFFBOARD)
+            if res != RESULT_ACCEPTED:
                 self._start_on_ack = None
                 raise Refused(f"OFFBOARD refused by the autopilot (result {res})")
         if not self.armed and self.stage != "flight":
             self._priming = False
-            self._start_on_ack = mav.MAV_CMD_COMPONENT_ARM_DISARM
-            res = await self._command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0)
-            if res != mav.MAV_RESULT_ACCEPTED:
+            self._start_on_ack = CMD_ARM
+            res = await self._command(CMD_ARM)
+            if res != RESULT_ACCEPTED:
                 self._start_on_ack = None
                 raise Refused(f"arming refused by the autopilot (result {res})")
         elif self.stage != "flight":
@@ -575,10 +498,9 @@ class OffboardApp:
         while True:
             await asyncio.sleep(max(self.Ts, min(0.005, self.state_timeout_s / 4)))
             if self.commanding and self._t0_us is not None:
-                age = time.monotonic() - self._last_state_wall
-                if age > self.state_timeout_s:
-                    self._trip(f"state stale: no new state for {age * 1e3:.0f} ms "
-                               f"(limit {self.state_timeout_s * 1e3:.0f} ms)")
+                why = self.watchdog.check_age(time.monotonic() - self._last_state_wall)
+                if why:
+                    self._trip(why)
             elif self.commanding and self._t0_us is None and time.monotonic() - self._last_state_wall > 1.0:
                 self._trip("no state after arming")
 
@@ -604,11 +526,11 @@ class OffboardApp:
                 msg = f"still armed {self.land_timeout_s:.0f} s after the end of the flight: take over manually"
                 self._event(msg, logging.ERROR)
                 return (self._status or "error"), (self._message + "; " if self._message else "") + msg
-            if self.landed_state == mav.MAV_LANDED_STATE_ON_GROUND and not asked_disarm and self.stage == "landing":
+            if self.link.landed == LANDED_ON_GROUND and not asked_disarm and self.stage == "landing":
                 await asyncio.sleep(2.0)
                 if self.armed:
                     asked_disarm = True
-                    await self._command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0)
+                    await self._command(CMD_DISARM)
             self._hb_seen.clear()
             try:
                 await asyncio.wait_for(self._hb_seen.wait(), 0.5)
@@ -628,105 +550,5 @@ class OffboardApp:
     async def _safe_stop_preflight(self) -> None:
         """Refused before the flight: stop priming; leave a vehicle we armed disarmed."""
         self._priming = False
-        if self.target is not None and self.armed and self.stage in ("arming",) and self.landed_state == mav.MAV_LANDED_STATE_ON_GROUND:
-            await self._command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, 0.0, retries=2)
-
-
-# ---------------------------------------------------------------------------
-# hexa fly
-
-def add_fly_arguments(p: argparse.ArgumentParser, config_args: bool = True) -> argparse.ArgumentParser:
-    """``hexa fly``'s flags; ``config_args=False`` leaves out --scenario,
-    --config and --set (for a CLI that declares them itself)."""
-    p.add_argument("--connect", required=True, metavar="URL",
-                   help="serial:/dev/ttyACM0:921600, udpin://0.0.0.0:14540, udpout://HOST:PORT")
-    if config_args:
-        p.add_argument("--scenario", required=True, help="built-in scenario name or TOML file")
-        p.add_argument("--config", default=None, help="config TOML on top of the embedded defaults")
-        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                       help="override a config key (section.key=value) or a scenario key (scenario.key=value)")
-    p.add_argument("--signing-key", default=None, metavar="FILE", help="MAVLink 2 signing key file")
-    p.add_argument("--yes", action="store_true", help="arm without asking (no confirmation prompt)")
-    return p
-
-
-add_arguments = add_fly_arguments
-
-
-def _ask_on_terminal(question: str):
-    async def confirm() -> bool:
-        loop = asyncio.get_running_loop()
-        try:
-            ans = await loop.run_in_executor(None, lambda: input(question))
-        except EOFError:
-            return False
-        return ans.strip().lower() in ("y", "yes")
-    return confirm
-
-
-def fly_main(args: argparse.Namespace) -> int:
-    """``hexa fly --connect URL --scenario FILE``: returns the exit code."""
-    logging.basicConfig(level=logging.INFO, format="%(message)s")
-    if not getattr(args, "scenario", None):
-        print("hexa fly: --scenario is required (a built-in name or a TOML file)", file=sys.stderr)
-        return 2
-    try:
-        sets = getattr(args, "set", []) or []
-        sc_sets = [s for s in sets if s.strip().startswith("scenario.")]
-        cfg = load_config(getattr(args, "config", None), [s for s in sets if s not in sc_sets])
-        if getattr(args, "signing_key", None):
-            key = load_signing_key(args.signing_key)
-        else:
-            key = load_signing_key(cfg.link.signing_key) if cfg.link.signing_key else None
-        sc = load_scenario(args.scenario, sc_sets)
-    except (ConfigError, LinkError) as e:
-        print(f"hexa fly: {e}", file=sys.stderr)
-        return 2
-    confirm = None
-    if not getattr(args, "yes", False):
-        if not sys.stdin or not sys.stdin.isatty():
-            print("hexa fly: refusing to arm: no terminal to ask for confirmation (stdin is not a TTY); "
-                  "pass --yes to arm unattended", file=sys.stderr)
-            return 2
-        confirm = _ask_on_terminal(f"About to take over and ARM the vehicle on {args.connect} to fly "
-                                   f"'{sc.name}' ({sc.duration_s:.0f} s). Area clear? [y/N] ")
-    try:
-        ep = open_endpoint(args.connect, APP_SYSID, APP_COMPID, signing_key=key)
-    except LinkError as e:
-        print(f"hexa fly: {e}", file=sys.stderr)
-        return 2
-
-    # a real flight leaves a log too (and telemetry for the dashboard);
-    # neither may stop it
-    from .run import close_sinks, make_sinks
-    sinks, info = make_sinks(cfg, sc, "mavlink", True)
-    for s in sinks:
-        if getattr(s, "tlog", None) is not None:
-            ep.tap = s.tlog.write
-
-    async def main() -> AppResult:
-        app = OffboardApp(cfg, sc, ep, confirm=confirm, sinks=sinks)
-        loop = asyncio.get_running_loop()
-        try:
-            loop.add_signal_handler(signal.SIGINT, app.request_abort)
-        except (NotImplementedError, RuntimeError):
-            pass
-        try:
-            return await app.run()
-        finally:
-            ep.close()
-
-    try:
-        res = asyncio.run(main())
-    finally:
-        close_sinks(sinks)
-    if info.get("log_path"):
-        print(f"hexa fly: flight log {info['log_path']}")
-    c = res.counters
-    bad = {k: v for k, v in c.items() if k.startswith("rx_") and k not in ("rx_bytes", "rx_packets") and v}
-    print(f"hexa fly: {res.status}: {res.message}")
-    print(f"link: {c.get('rx_packets', 0)} packets in, {c.get('tx_packets', 0)} out" + (f", bad input {bad}" if bad else ""))
-    if res.latency_ns.size:
-        print(f"state-in -> command-out: median {np.median(res.latency_ns) / 1e3:.0f} us, "
-              f"p99 {np.percentile(res.latency_ns, 99) / 1e3:.0f} us over {res.latency_ns.size} periods")
-    return EXIT_CODES.get(res.status, 1)
+        if self.link.found and self.armed and self.stage in ("arming",) and self.link.landed == LANDED_ON_GROUND:
+            await self._command(CMD_DISARM, retries=2)

@@ -1,5 +1,6 @@
-"""Orchestration of `hexa sim`: plant + flight computer over the chosen
-transport, with the flight log and telemetry attached as sinks."""
+"""The sinks every flight feeds, on hardware and in simulation: the flight
+log and zenoh telemetry.  A sink failing to start is a warning, never a
+reason not to fly."""
 from __future__ import annotations
 
 import sys
@@ -24,7 +25,7 @@ def make_sinks(cfg: Config, sc: Scenario, transport: str, realtime: bool):
             print(f"hexa: warning: flight log disabled ({e})", file=sys.stderr)
     if cfg.telemetry.enabled:
         try:
-            from .telemetry.sink import TelemetrySink
+            from offboard.telemetry.sink import TelemetrySink
             sinks.append(TelemetrySink(cfg, sc))
         except ImportError:
             pass
@@ -41,29 +42,3 @@ def close_sinks(sinks, summary=None) -> None:
             s.close(summary) if isinstance(s, ULogSink) else s.close()
         except Exception as e:  # noqa: BLE001
             print(f"hexa: warning: {type(s).__name__} did not close cleanly ({e})", file=sys.stderr)
-
-
-class FlightFailed(RuntimeError):
-    """The simulated flight did not complete (the message says why)."""
-
-
-def fly_simulation(cfg: Config, sc: Scenario, *, transport: str = "udp", realtime: bool = False,
-                   quiet: bool = False, signing_key: bytes | None = None) -> dict:
-    sinks, info = make_sinks(cfg, sc, transport, realtime)
-    summary = None
-    try:
-        if transport == "inproc":
-            from .sim import run_inproc
-            result = run_inproc(cfg, sc, sinks=sinks, realtime=realtime)
-        else:
-            from .sim_link import SimLinkError, run_sim
-            try:
-                result = run_sim(cfg, sc, transport=transport, realtime=realtime, sinks=sinks,
-                                 signing_key=signing_key)
-            except SimLinkError as e:
-                raise FlightFailed(str(e)) from None
-        summary = dict(result.summary)
-        summary.update(info)
-    finally:
-        close_sinks(sinks, summary)
-    return summary

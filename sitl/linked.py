@@ -13,7 +13,7 @@ advances the physics by exactly one control period, so the state sequence,
 timestamps (t = k Ts) and float32 quantisation are those of ``run_inproc``
 and the summary agrees with it to rounding.  The plant's truth rows (keyed
 by ODOMETRY ``time_usec``) are completed with the app's accepted command
-frame in the same process (``offboard.sim.complete_truth``).
+frame in the same process (``sitl.world.AppTruth``).
 ``wall_time_s`` and the real-time factor cover the flight (t = 0 to the end
 of the scenario), not the connect/preflight/arming preamble, which
 ``setup_wall_s`` reports.
@@ -29,11 +29,14 @@ import numpy as np
 
 from flight_logs.summary import summarize
 
-from .app import APP_COMPID, APP_SYSID, AppResult, OffboardApp
-from .config import Config
-from .mavlink.links import FdTransport, MavlinkEndpoint, UdpTransport, load_signing_key, open_serial
-from .mission import Scenario
-from .sim import SimResult, effective_config, run_inproc, series_from_record
+from offboard.app.mavlink_link import APP_COMPID, APP_SYSID, MavlinkAutopilotLink
+from offboard.app.session import AppResult, OffboardApp
+from offboard.config import Config
+from offboard.mavlink.links import FdTransport, MavlinkEndpoint, UdpTransport, load_signing_key, open_serial
+from offboard.mission import Scenario
+from offboard.mission import effective_config
+from sitl.inproc import SimResult, run_inproc
+from sitl.world import AppTruth, series_from_record
 
 TRANSPORTS = ("udp", "serial", "inproc")
 
@@ -87,7 +90,7 @@ async def fly_linked(cfg: Config, sc: Scenario, transport: str = "udp", realtime
     # simulated watchdog allows for it (on hardware link.state_timeout_periods).
     kw = {"state_timeout_s": 0.3 if realtime else 2.0}
     kw.update(app_kwargs or {})
-    app = OffboardApp(cfg, sc, ep, sinks=sinks, truth_source=ap.truth_for, **kw)
+    app = OffboardApp(cfg, sc, MavlinkAutopilotLink(ep), sinks=sinks, truth_source=AppTruth(ap.truth_for), **kw)
     if on_app is not None:
         on_app(app)
     plant_task = asyncio.get_running_loop().create_task(ap.run())

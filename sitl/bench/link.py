@@ -1,4 +1,4 @@
-"""Link benchmarks (numbers, no asserts): ``python -m offboard.bench_link``.
+"""Link benchmarks (numbers, no asserts): ``python -m sitl.bench.link``.
 
 - ``lockstep_rtf``: the full paper-sim flown in lockstep over UDP on
   loopback (``hexa sim --transport udp``), real-time factor of the flight.
@@ -23,11 +23,12 @@ import time
 
 import numpy as np
 
-from .app import APP_COMPID, APP_SYSID, OffboardApp
-from .config import load_config
-from .mavlink.links import MavlinkEndpoint, UdpTransport
-from .mission import load_scenario
-from .sim_link import run_sim
+from offboard.app.mavlink_link import APP_COMPID, APP_SYSID, MavlinkAutopilotLink
+from offboard.app.session import OffboardApp
+from offboard.config import load_config
+from offboard.mavlink.links import MavlinkEndpoint, UdpTransport
+from offboard.mission import load_scenario
+from sitl.linked import run_sim
 
 
 def lockstep_rtf(duration_s: float | None = None) -> dict:
@@ -52,7 +53,7 @@ def realtime(rate_hz: float, duration_s: float) -> dict:
     try:
         ep = MavlinkEndpoint(t_app, APP_SYSID, APP_COMPID, name=f"udpin://127.0.0.1:{port}")
         # a shared machine stalls processes for tens of ms: measure through it
-        app = OffboardApp(cfg, sc, ep, heartbeat_timeout_s=30.0, state_timeout_s=1.0)
+        app = OffboardApp(cfg, sc, MavlinkAutopilotLink(ep), heartbeat_timeout_s=30.0, state_timeout_s=1.0)
         res = asyncio.run(app.run())
         ep.close()
     finally:

@@ -17,7 +17,9 @@ import time
 def run(n_runs: int = 120, workers: int | None = None) -> dict:
     from concurrent.futures import ProcessPoolExecutor, wait
 
-    from .sweep import _warm, load_spec, make_cases, run_case
+    from sitl.sweep.cases import make_cases
+    from sitl.sweep.runner import _warm, run_case
+    from sitl.sweep.spec import load_spec
 
     workers = workers or os.cpu_count() or 1
     spec = load_spec("passivity", samples=n_runs, groups=["tank:wrench-only"])

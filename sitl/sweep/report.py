@@ -2,9 +2,14 @@
 parameters (a PNG, matplotlib Agg)."""
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
+from pathlib import Path
 
 import numpy as np
+
+from sitl.sweep.spec import PARAMS
 
 VERDICT_COLOURS = {"ok": "#2ca02c", "active": "#d62728", "unstable": "#9467bd",
                    "tank out": "#ff7f0e", "error": "#000000"}
@@ -71,7 +76,6 @@ def format_table(res) -> str:
 
 def _axis_values(res, name):
     """Per case the value of a swept parameter (nominal where not applied)."""
-    from .sweep import PARAMS
     out = []
     for c in res.cases:
         v = c.values.get(name)
@@ -119,3 +123,34 @@ def plot_verdicts(res, path) -> None:
 
 def _num(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def write_json(res, path: str | Path, saved: dict | None = None) -> None:
+    from sitl.sweep.report import group_stats
+    from sitl.sweep.verdict import BOX_M, F_BOUND_N, PASSIVE_ABS_J, PASSIVE_REL
+    rows = res.rows()
+    for r in rows:
+        r["saved_as"] = str(saved[r["id"]]) if saved and r["id"] in saved else None
+    doc = {"spec": dataclasses.asdict(res.spec), "engine": res.engine, "workers": res.workers,
+           "wall_time_s": res.wall_time_s, "runs": len(rows),
+           "thresholds": {"passive_abs_J": PASSIVE_ABS_J, "passive_rel": PASSIVE_REL, "box_m": BOX_M,
+                          "force_bound_N": F_BOUND_N},
+           "groups": group_stats(res), "cases": rows}
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(_plain(doc), indent=1, allow_nan=False) + "\n")
+
+
+def _plain(o):
+    """JSON-ready: numpy scalars to Python, tuples to lists, inf/nan to None
+    (strict JSON has neither)."""
+    if isinstance(o, dict):
+        return {str(k): _plain(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple, set)):
+        return [_plain(v) for v in o]
+    if isinstance(o, np.generic):
+        o = o.item()
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    if o is None or isinstance(o, (bool, int, float, str)):
+        return o
+    return str(o)

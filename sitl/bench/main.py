@@ -17,9 +17,9 @@ import numpy as np
 def bench_controller(n: int = 20000) -> dict:
     """One controller step (spring, damper, observer, tracking, tank and
     allocation), in contact with tracking on, µs median."""
-    from .config import Config
-    from .mission import Mission, load_scenario
-    from .control.controller import Controller
+    from offboard.config import Config
+    from offboard.mission import Mission, load_scenario
+    from offboard.control.controller import Controller
     cfg = Config()
     sc = load_scenario("paper-sim")
     ctl = Controller(cfg)
@@ -41,9 +41,9 @@ def bench_controller(n: int = 20000) -> dict:
 
 def bench_inproc(repeats: int = 5) -> dict:
     """In-process paper-sim (30 s at 250 Hz control, 1 kHz physics)."""
-    from .config import Config
-    from .mission import load_scenario
-    from .sim import run_inproc
+    from offboard.config import Config
+    from offboard.mission import load_scenario
+    from sitl.inproc import run_inproc
     cfg, sc = Config(), load_scenario("paper-sim")
     run_inproc(cfg, sc)
     rtf = [run_inproc(cfg, sc).summary["real_time_factor"] for _ in range(repeats)]
@@ -51,8 +51,9 @@ def bench_inproc(repeats: int = 5) -> dict:
 
 
 def bench_physics(n: int = 20000) -> dict:
-    from .config import Config
-    from .mission import load_scenario, walls_array
+    from offboard.config import Config
+    from offboard.mission import load_scenario
+    from sitl.world import walls_array
     from sitl.physics.vehicle import Plant
     cfg = Config()
     pl = Plant(cfg.vehicle, cfg.sim, walls_array(load_scenario("paper-sim")))
@@ -69,11 +70,17 @@ GROUPS = {
     "physics": bench_physics,
     "inproc": bench_inproc,
     "ulog": "flight_logs.bench_ulog",
-    "recorder": "flight_logs.bench_recorder",
+    "recorder": "sitl.bench.recorder",
     "telemetry": "offboard.telemetry.bench",
-    "link": "offboard.bench_link",
-    "sweep": "offboard.bench_sweep",
+    "link": "sitl.bench.link",
+    "sweep": "sitl.bench.sweep",
 }
+
+
+def add_arguments(p) -> None:
+    """The flags of `hexa bench`."""
+    p.add_argument("--only", action="append", default=[], help="run only these benchmark groups")
+    p.add_argument("--json", metavar="PATH")
 
 
 def bench_main(args) -> int:

@@ -50,9 +50,10 @@ import numpy as np
 
 from flight_logs.summary import energy_excess
 
-from .airframe import allocation_matrix
-from .control.controller import O_ET, O_LAM, O_SAT, O_WC, O_WTR, R_FCMD, R_TRACK
-from .sim import TR_EENV, TR_FN, TR_PENV, TR_POS, TR_QUAT, TR_STORAGE, TR_VEL, SimResult
+from offboard.airframe import allocation_matrix
+from offboard.control.controller import O_ET, O_LAM, O_SAT, O_WC, O_WTR, R_FCMD, R_TRACK
+from sitl.world import TR_EENV, TR_FN, TR_PENV, TR_POS, TR_QUAT, TR_STORAGE, TR_VEL
+from sitl.inproc import SimResult
 
 PASSIVE_ABS_J = 1e-3      # J
 PASSIVE_REL = 1e-6        # of int |P_env| dt

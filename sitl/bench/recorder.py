@@ -9,7 +9,7 @@ the worst call.  Target: <= 5 µs per record.  On a loaded machine the
 mean is at the mercy of a few preempted calls, hence the trimmed mean.  The file
 I/O runs on the ULog writer's thread and is not in these numbers.
 
-    python -m flight_logs.bench_recorder
+    python -m sitl.bench.recorder
 """
 from __future__ import annotations
 
@@ -25,7 +25,8 @@ def _rows(seconds: float):
     from offboard.config import load_config
     from offboard.flight import FlightRecord
     from offboard.mission import load_scenario
-    from offboard.sim import TR_SIZE, run_inproc
+    from sitl.world import TR_SIZE
+    from sitl.inproc import run_inproc
     cfg = load_config()
     sc = load_scenario("paper-sim", ["scenario.duration_s=8"])
     res = run_inproc(cfg, sc)

@@ -1,0 +1,159 @@
+"""The app's link to a PX4 autopilot over MAVLink (PX4 up to v1.13: rotor
+commands as SET_ACTUATOR_CONTROL_TARGET).
+
+Decodes what the session needs (ODOMETRY as the fused state, HEARTBEAT,
+COMMAND_ACK, EXTENDED_SYS_STATE, STATUSTEXT) from the autopilot it found
+first, and maps the session's vehicle commands onto COMMAND_LONG.
+"""
+from __future__ import annotations
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mav
+
+from offboard.geometry import quat_is_valid
+from offboard.mavlink.codec import (PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, checked_state_from_odometry,
+                                    px4_mode_name)
+from offboard.mavlink.links import MavlinkEndpoint
+
+from .link import CMD_ARM, CMD_DISARM, CMD_LAND, CMD_OFFBOARD, CMD_STATE_RATE, LANDED_IN_AIR, LANDED_ON_GROUND, \
+    LANDED_UNKNOWN, AutopilotLink
+
+APP_SYSID, APP_COMPID = 1, mav.MAV_COMP_ID_ONBOARD_COMPUTER
+
+# session command -> (MAVLink command id, fixed params)
+_COMMANDS = {
+    CMD_STATE_RATE: mav.MAV_CMD_SET_MESSAGE_INTERVAL,
+    CMD_OFFBOARD: mav.MAV_CMD_DO_SET_MODE,
+    CMD_LAND: mav.MAV_CMD_DO_SET_MODE,
+    CMD_ARM: mav.MAV_CMD_COMPONENT_ARM_DISARM,
+    CMD_DISARM: mav.MAV_CMD_COMPONENT_ARM_DISARM,
+}
+
+
+class MavlinkAutopilotLink(AutopilotLink):
+    """:class:`AutopilotLink` over a :class:`MavlinkEndpoint`."""
+
+    def __init__(self, endpoint: MavlinkEndpoint):
+        super().__init__()
+        self.ep = endpoint
+        self.name = endpoint.name
+        self.counters = endpoint.counters
+        self.target = None                 # (sysid, compid) of the autopilot
+        self.custom_mode = 0
+        self._x = np.zeros(13)
+        self._act = mav.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [0.0] * 8)
+        self._cmd_buf = [0.0] * 8
+        self._pending: dict[int, str] = {}     # MAVLink command id -> session command awaiting its ACK
+
+    @property
+    def tap(self):
+        return self.ep.tap
+
+    @tap.setter
+    def tap(self, fn) -> None:
+        self.ep.tap = fn
+
+    def attach(self, loop) -> None:
+        self.ep.on_message = self._on_message
+        self.ep.attach(loop)
+
+    def detach(self) -> None:
+        self.ep.on_message = None
+
+    def close(self) -> None:
+        self.ep.close()
+
+    def warn(self, kind: str, msg: str, *args) -> None:
+        self.ep.warn(kind, msg, *args)
+
+    # -- outgoing ----------------------------------------------------------
+    def send_rotors(self, time_usec: int, cmd: np.ndarray) -> None:
+        act, buf = self._act, self._cmd_buf
+        buf[0:6] = cmd.tolist()
+        act.time_usec = time_usec
+        act.controls = buf
+        self.ep.send(act)
+
+    def send_heartbeat(self) -> None:
+        self.ep.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
+                                                   0, 0, mav.MAV_STATE_ACTIVE, 3))
+
+    def _send_command(self, cmd: str, attempt: int, params: tuple) -> None:
+        mid = _COMMANDS[cmd]
+        if cmd == CMD_STATE_RATE:
+            p = [mav.MAVLINK_MSG_ID_ODOMETRY, 1e6 / params[0]]
+        elif cmd == CMD_OFFBOARD:
+            p = [mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_OFFBOARD, 0]
+        elif cmd == CMD_LAND:
+            p = [mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_AUTO, PX4_AUTO_LAND]
+        elif cmd == CMD_ARM:
+            p = [1.0, 0.0]
+        else:
+            p = [0.0, 0.0]
+        p = [float(v) for v in p] + [float("nan")] * (7 - len(p))
+        self._pending[mid] = cmd
+        ts, tc = self.target
+        self.ep.send(mav.MAVLink_command_long_message(ts, tc, mid, attempt, *p))
+
+    # -- incoming ------------------------------------------------------------
+    def _on_message(self, m) -> None:
+        mid = m.get_msgId()
+        if mid == mav.MAVLINK_MSG_ID_ODOMETRY:
+            self._on_odometry(m)
+        elif mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
+            self._on_heartbeat(m)
+        elif mid == mav.MAVLINK_MSG_ID_COMMAND_ACK:
+            self._on_ack(m)
+        elif mid == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            if self._from_target(m):
+                ls = m.landed_state
+                self.landed = (LANDED_ON_GROUND if ls == mav.MAV_LANDED_STATE_ON_GROUND else
+                               LANDED_UNKNOWN if ls == mav.MAV_LANDED_STATE_UNDEFINED else LANDED_IN_AIR)
+        elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
+            if self._from_target(m):
+                self._got_text(m.text)
+
+    def _from_target(self, m) -> bool:
+        return self.target is not None and m.get_srcSystem() == self.target[0] and m.get_srcComponent() == self.target[1]
+
+    def _on_heartbeat(self, m) -> None:
+        if m.autopilot == mav.MAV_AUTOPILOT_INVALID:
+            return                                   # another companion or a GCS
+        armed = bool(m.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED)
+        if self.target is None:
+            self.target = (m.get_srcSystem(), m.get_srcComponent())
+            self._act.target_system, self._act.target_component = self.target
+            self.found = True
+            self._got_event(f"autopilot {self.target[0]}/{self.target[1]} found: {px4_mode_name(m.custom_mode)}, "
+                            f"{'armed' if armed else 'disarmed'}")
+        elif not self._from_target(m):
+            return
+        self.armed, self.custom_mode = armed, m.custom_mode
+        self.in_offboard = ((m.custom_mode >> 16) & 0xFF) == PX4_MAIN_OFFBOARD
+        self.mode_name = px4_mode_name(m.custom_mode)
+        self._got_status()
+
+    def _on_ack(self, m) -> None:
+        if not self._from_target(m):
+            return
+        if m.target_system not in (0, APP_SYSID) or m.target_component not in (0, APP_COMPID):
+            self.counters.rx_wrong_target += 1
+            return
+        cmd = self._pending.get(m.command)
+        if cmd is not None:
+            self._got_ack(cmd, m.result)
+
+    def _on_odometry(self, m) -> None:
+        t_in = self.ep.rx_time_ns
+        if not self._from_target(m):
+            if self.target is not None:
+                self.counters.rx_wrong_target += 1
+            return
+        x = self._x
+        if not checked_state_from_odometry(m, x):
+            self.counters.rx_invalid += 1
+            why = "a non-unit quaternion" if not quat_is_valid(m.q) else "NaN/inf fields"
+            self.ep.warn("invalid state", "ODOMETRY at %d us with %s dropped", m.time_usec, why)
+            return
+        if self.on_state is not None:
+            self.on_state(m.time_usec, x, t_in)
