@@ -5,15 +5,78 @@ simulated second; numpy dispatch (~1 us per call) would dominate, so the
 pure-math layers are written once in plain numpy style and compiled with
 numba.  ``NUMBA_DISABLE_JIT=1`` runs the very same code as plain Python,
 which is what you want in a debugger.
+
+Compiled code is never stale.  numba's disk cache is keyed per source file:
+a kernel inlines the kernels it calls from *other* files, and an edit there
+does not invalidate it (a changed ``geometry.py`` left the compiled
+controller running the old code).  So the cache lives in a folder named
+after a hash of every source file of the project's packages
+(``~/.cache/hexa/numba/<hash>``, or under ``NUMBA_CACHE_DIR`` when that is
+set): any edit anywhere starts a fresh cache.  Where no cache folder can be
+written, kernels compile in memory (no disk cache at all).
 """
 from __future__ import annotations
 
+import hashlib
+import os
+import shutil
+from pathlib import Path
+
+import numba
 from numba import njit as _njit
+
+# the project's packages whose sources can hold (or be inlined into) kernels
+_ROOT = Path(__file__).resolve().parent.parent
+_PACKAGES = ("offboard", "sitl", "flight_logs")
+_KEEP = 4          # cache folders of other source versions kept (older ones are pruned)
+
+
+def source_hash() -> str:
+    """Hash of every .py file of the project's packages (path and bytes)."""
+    h = hashlib.sha256()
+    for pkg in _PACKAGES:
+        base = _ROOT / pkg
+        if not base.is_dir():
+            continue
+        for p in sorted(base.rglob("*.py")):
+            h.update(str(p.relative_to(_ROOT)).encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _cache_dir() -> str | None:
+    base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "hexa", "numba")
+    d = os.path.join(base, source_hash())
+    try:
+        os.makedirs(d, exist_ok=True)
+        if not os.access(d, os.W_OK):
+            return None
+    except OSError:
+        return None
+    _prune(base, keep=d)
+    return d
+
+
+def _prune(base: str, keep: str) -> None:
+    """Drop the oldest cache folders of other source versions."""
+    try:
+        others = [e for e in os.scandir(base) if e.is_dir() and e.path != keep]
+        others.sort(key=lambda e: e.stat().st_mtime, reverse=True)
+        for e in others[_KEEP:]:
+            shutil.rmtree(e.path, ignore_errors=True)
+    except OSError:
+        pass
+
+
+CACHE_DIR = _cache_dir()
+if CACHE_DIR is not None:
+    numba.config.CACHE_DIR = CACHE_DIR
 
 
 def njit(fn=None, **kw):
-    """numba.njit with on-disk caching (compile once per install)."""
-    opts = {"cache": True, "nogil": True, "error_model": "numpy"}
+    """numba.njit with on-disk caching keyed by the whole project's sources."""
+    opts = {"cache": CACHE_DIR is not None, "nogil": True, "error_model": "numpy"}
     opts.update(kw)
     if fn is None:
         return lambda f: _njit(**opts)(f)
