@@ -10,9 +10,12 @@ Compiled code is never stale.  numba's disk cache is keyed per source file:
 a kernel inlines the kernels it calls from *other* files, and an edit there
 does not invalidate it (a changed ``geometry.py`` left the compiled
 controller running the old code).  So the cache lives in a folder named
-after a hash of every source file of the project's packages
+after a hash of every source file of the project's packages that can take
+part in compiled code -- those that mention ``njit``, ``numba`` or a
+``dtype`` (kernels, and the records and constants they freeze in)
 (``~/.cache/hexa/numba/<hash>``, or under ``NUMBA_CACHE_DIR`` when that is
-set): any edit anywhere starts a fresh cache.  Where no cache folder can be
+set): an edit to any of them starts a fresh cache, an edit to the app or the
+CLI does not.  Where no cache folder can be
 written, kernels compile in memory (no disk cache at all).
 """
 from __future__ import annotations
@@ -31,16 +34,22 @@ _PACKAGES = ("offboard", "sitl", "flight_logs")
 _KEEP = 4          # cache folders of other source versions kept (older ones are pruned)
 
 
+_MARKS = (b"njit", b"numba", b"dtype")
+
+
 def source_hash() -> str:
-    """Hash of every .py file of the project's packages (path and bytes)."""
+    """Hash (path and bytes) of every .py file of the project's packages that
+    can take part in compiled code."""
     h = hashlib.sha256()
     for pkg in _PACKAGES:
         base = _ROOT / pkg
         if not base.is_dir():
             continue
         for p in sorted(base.rglob("*.py")):
-            h.update(str(p.relative_to(_ROOT)).encode())
-            h.update(p.read_bytes())
+            data = p.read_bytes()
+            if any(m in data for m in _MARKS):
+                h.update(str(p.relative_to(_ROOT)).encode())
+                h.update(data)
     return h.hexdigest()[:16]
 
 
