@@ -193,6 +193,15 @@ class LinkConfig:
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """When the flight stack declares a loss of control (offboard/safety.py)."""
+    max_tilt_deg: float = _f(75.0, "deg", "body down axis vs gravity beyond which control is lost",
+                             lambda v: None if 10.0 <= v <= 180.0 else "must be in [10, 180]")
+    max_all_saturated_s: float = _f(1.0, "s", "all six rotors at a thrust limit for longer than this: control is lost", positive)
+    geofence_m: float = _f(3.0, "m", "distance outside the box of the scenario's command and initial positions that means lost", positive)
+
+
+@dataclass(frozen=True)
 class Config:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
@@ -203,6 +212,7 @@ class Config:
     link: LinkConfig = field(default_factory=LinkConfig)
     log: LogConfig = field(default_factory=LogConfig)
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
 
 # ---------------------------------------------------------------------------

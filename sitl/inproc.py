@@ -19,6 +19,7 @@ from offboard.config import Config
 from offboard.flight import FlightComputer, FlightRecord
 from offboard.mission import Scenario, effective_config
 from sitl.loop import fly_periods
+from sitl.verdict import flight_verdict
 from sitl.world import TruthProbe, make_plant, series_from_record, truth_record
 
 
@@ -85,4 +86,5 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
             "control_rate_hz": fc.controller.rate_hz, "tank_topology": cfg.tank.topology}
     summary = summarize(series_from_record(rec, [p.name for p in sc.phases], cfg.tank.enabled),
                         tank_enabled=cfg.tank.enabled, meta=meta)
+    summary.update(flight_verdict(cfg, sc, rec, n))
     return SimResult(summary, rec, cfg, sc)

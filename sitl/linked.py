@@ -36,6 +36,7 @@ from offboard.mavlink.links import FdTransport, MavlinkEndpoint, UdpTransport, l
 from offboard.mission import Scenario
 from offboard.mission import effective_config
 from sitl.inproc import SimResult, run_inproc
+from sitl.verdict import flight_verdict
 from sitl.world import AppTruth, series_from_record
 
 TRANSPORTS = ("udp", "serial", "inproc")
@@ -117,7 +118,8 @@ def run_sim(cfg: Config, scenario: Scenario, transport: str = "udp", realtime: b
             **kw) -> SimResult:
     """Fly ``scenario`` over ``transport`` and summarise it like ``run_inproc``.
 
-    Raises :class:`SimLinkError` when the flight did not complete."""
+    The summary's ``verdict`` says whether it completed; :class:`SimLinkError`
+    only when not a single period was flown."""
     if transport == "inproc":
         return run_inproc(cfg, scenario, true_vehicle=true_vehicle, sinks=sinks, seed=seed,
                           **({"realtime": True} if realtime else {}))
@@ -130,9 +132,8 @@ def run_sim(cfg: Config, scenario: Scenario, transport: str = "udp", realtime: b
     res, ap, app = asyncio.run(fly_linked(cfg, scenario, transport, realtime, sinks=sinks, seed=seed,
                                           signing_key=signing_key, true_vehicle=true_vehicle, **kw))
     total = time.perf_counter() - wall0
-    if res.n_flight < app.n_flight:
-        raise SimLinkError(f"hexa sim over {transport}: the flight stopped at {res.n_flight} of "
-                           f"{app.n_flight} periods: {res.status}: {res.message}")
+    if res.n_flight == 0:
+        raise SimLinkError(f"hexa sim over {transport}: no period flown: {res.status}: {res.message}")
     return SimResult(summarize_linked(res, app, ap, eff, scenario, transport, realtime, total), res.record, eff, scenario)
 
 
@@ -147,6 +148,9 @@ def summarize_linked(res: AppResult, app: OffboardApp, ap, cfg: Config, sc: Scen
     s = summarize(series_from_record(res.record, [p.name for p in sc.phases], cfg.tank.enabled, n=n),
                   tank_enabled=cfg.tank.enabled, meta=meta)
     lat = res.latency_ns[:n] / 1e3
+    s.update(flight_verdict(cfg, sc, res.record, n, res.status, res.reason))
+    if n < app.n_flight and s["verdict"] == "completed":     # cannot happen: the app says why it stopped
+        s.update(verdict="aborted", verdict_reason=f"the flight stopped at {n} of {app.n_flight} periods")
     s["link"] = {"app_status": res.status, "app_message": res.message,
                  "app": res.counters, "plant": [e.counters.as_dict() for e in ap.endpoints],
                  "latency_us": {"median": float(np.median(lat)) if lat.size else None,

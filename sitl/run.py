@@ -10,6 +10,7 @@ from pathlib import Path
 from offboard.cli import add_config_args, load_inputs
 from offboard.config import Config, ConfigError
 from offboard.errors import CommandFailed
+from sitl.verdict import verdict_line
 from offboard.mission import Scenario
 from offboard.sinks import close_sinks, make_sinks
 
@@ -81,4 +82,8 @@ def sim_main(args) -> int:
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(summary, indent=2) + "\n")
+    line = verdict_line(summary)
+    print(line)
+    if summary.get("verdict", "completed") != "completed":
+        raise FlightFailed(line)
     return 0

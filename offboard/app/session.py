@@ -37,10 +37,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from offboard.airframe import thrust_to_command
-from offboard.control.controller import O_CMD, R_DIR, R_FCMD, R_PC, R_RC, R_SIZE, R_TRACK
+from offboard.control.controller import O_CMD, O_SAT, R_DIR, R_FCMD, R_PC, R_RC, R_SIZE, R_TRACK
 from offboard.flight import FlightComputer, FlightRecord
 from offboard.geometry import quat_to_rot
 from offboard.mission import Scenario, effective_config
+from offboard.safety import LossOfControl
 
 from .link import (CMD_ARM, CMD_DISARM, CMD_LAND, CMD_OFFBOARD, CMD_STATE_RATE, LANDED_ON_GROUND, RESULT_ACCEPTED,
                    AutopilotLink)
@@ -48,7 +49,7 @@ from .watchdog import DUPLICATE, FRESH, STALE, StateWatchdog
 
 log = logging.getLogger("hexa.app")
 
-EXIT_CODES = {"completed": 0, "refused": 2, "failsafe": 3, "aborted": 4, "error": 1}
+EXIT_CODES = {"completed": 0, "refused": 2, "failsafe": 3, "lost_control": 3, "aborted": 4, "error": 1}
 
 
 class Refused(Exception):
@@ -57,7 +58,7 @@ class Refused(Exception):
 
 @dataclass
 class AppResult:
-    status: str                    # completed | aborted | failsafe | refused | error
+    status: str                    # completed | aborted | failsafe | lost_control | refused | error
     message: str
     record: FlightRecord
     n_flight: int                  # rows of the scenario proper (the rest: exit hold)
@@ -66,6 +67,7 @@ class AppResult:
     latency_ns: np.ndarray = field(default_factory=lambda: np.zeros(0))
     flight_wall_s: float = 0.0
     landed_disarmed: bool = False
+    reason: str = ""               # why it did not complete, short (for the verdict)
 
 
 class OffboardApp:
@@ -89,6 +91,7 @@ class OffboardApp:
         self.Ts = self.fc.Ts
         self.Ts_us = self.Ts * 1e6
         self.n_flight = int(round(scenario.duration_s / self.Ts))
+        self.loss_of_control = LossOfControl(cfg.safety, scenario, self.Ts)
         ts = truth_source
         self.rec = FlightRecord(ts.width if ts else 0, truth_fields=ts.fields if ts else None, capacity=self.n_flight + int(exit_hold_s / self.Ts) + 64)
         n_per = cfg.link.state_timeout_periods
@@ -120,6 +123,7 @@ class OffboardApp:
         self._land_requested = False
         self._abort = 0
         self._status = None
+        self._reason = ""
         self._message = ""
         self._priming = False
         self._hb_seen = None
@@ -249,8 +253,12 @@ class OffboardApp:
             phase, ref = len(self.sc.phases), self._exit_ref
             if k - self._exit_k0 >= self.exit_hold_periods and not self._land_requested:
                 self._request_land()
-        # -- the command goes out first --------------------------------
-        self.link.send_rotors(tu, out[O_CMD:O_CMD + 6])
+        # -- the command goes out first, unless control is lost ----------
+        lost = self.loss_of_control.check(x, out[O_SAT])
+        if lost:
+            self._trip(lost, status="lost_control", what="LOST CONTROL")
+        else:
+            self.link.send_rotors(tu, out[O_CMD:O_CMD + 6])
         self.latency.append(time.perf_counter_ns() - t_in)
         # -- then the record ------------------------------------------
         truth = None
@@ -313,13 +321,15 @@ class OffboardApp:
         if self._hb_seen is not None:
             self._hb_seen.set()
 
-    def _trip(self, reason: str) -> None:
+    def _trip(self, reason: str, status: str = "failsafe", what: str = "WATCHDOG") -> None:
+        """Stop the commands for good and leave the autopilot's failsafe in charge."""
         if not self.commanding:
             return
         self.commanding = False
         self.stage = "failsafe"
-        self._status = "failsafe"
-        self._message = (f"WATCHDOG: {reason}. Commands stopped at "
+        self._status = status
+        self._reason = f"{reason} at t = {self._t_now():.2f} s"
+        self._message = (f"{what}: {reason}. Commands stopped at "
                          f"t = {self._t_now():.3f} s; the autopilot's failsafe (hold, land, disarm) is in charge")
         self._event(self._message, logging.ERROR)
         if self._hb_seen is not None:
@@ -395,7 +405,8 @@ class OffboardApp:
         return AppResult(status, message, self.rec, n, list(self.events), lk.counters.as_dict(),
                          np.frombuffer(self.latency, dtype=np.int64).copy(), wall,
                          landed_disarmed=(self._flight_wall0 is not None and not lk.armed
-                                          and lk.landed == LANDED_ON_GROUND))
+                                          and lk.landed == LANDED_ON_GROUND),
+                         reason=self._reason or ("" if status == "completed" else message))
 
     async def _connect(self) -> None:
         self._event(f"waiting for an autopilot heartbeat on {self.link.name}")
@@ -537,10 +548,10 @@ class OffboardApp:
             except asyncio.TimeoutError:
                 pass
         self.stage = "done"
-        if self._status == "failsafe":
+        if self._status in ("failsafe", "lost_control"):
             msg = self._message + ". The vehicle landed and disarmed under the autopilot's failsafe"
             self._event("vehicle disarmed (autopilot failsafe)")
-            return "failsafe", msg
+            return self._status, msg
         if self._abort:
             self._event("vehicle landed and disarmed after the abort")
             return "aborted", f"{self._exit_reason}; landed and disarmed"
