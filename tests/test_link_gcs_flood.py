@@ -14,7 +14,7 @@ import pytest
 from offboard.config import load_config
 from offboard.mavlink.links import UdpTransport
 from offboard.mission import load_scenario
-from offboard.sim_link import fly_linked
+from sitl.linked import fly_linked
 from sitl.autopilot.mavlink_server import GCS_BUDGET_DATAGRAMS, GCS_ROUND_S
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]

@@ -7,6 +7,7 @@ from __future__ import annotations
 import importlib.util
 import os
 import re
+import select
 import signal
 import socket
 import subprocess
@@ -38,7 +39,10 @@ def test_mavproxy_fetches_parameters_lists_the_mission_and_sets_the_offboard_los
                               "--gcs-port", str(gcs), "--gcs-listen-port", str(gcs_listen)],
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        time.sleep(2.0)
+        # up when it says where it listens (a cold numba cache compiles first)
+        ready, _, _ = select.select([plant.stdout], [], [], 80.0)
+        first = plant.stdout.readline() if ready else ""
+        assert "Ctrl-C stops" in first, first
         mp = subprocess.Popen([sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{gcs}",
                                f"--state-basedir={tmp_path}", "--cmd=set heartbeat 1"],
                               stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -54,12 +58,15 @@ def test_mavproxy_fetches_parameters_lists_the_mission_and_sets_the_offboard_los
             mp.kill()
             out, _ = mp.communicate()
     finally:
+        first = locals().get("first", "")
         plant.send_signal(signal.SIGINT)
         try:
             plant_out, _ = plant.communicate(timeout=10)
+            plant_out = first + plant_out
         except subprocess.TimeoutExpired:
             plant.kill()
             plant_out, _ = plant.communicate()
+            plant_out = first + plant_out
     text = re.sub(r"\x1b\[[0-9;]*m", "", out).replace("\r", "\n")
     from sitl.autopilot.params import SPECS
     assert "Detected vehicle 1:1" in text and "Mode LOITER" in text           # PX4 boots in Hold

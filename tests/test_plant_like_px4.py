@@ -163,7 +163,9 @@ def test_boot_mode_refusal_points_and_heartbeat_bits_are_px4s():
         gcs.cmd(mav.MAV_CMD_NAV_TAKEOFF)
         out["takeoff"] = await gcs.wait(gcs.ack(mav.MAV_CMD_NAV_TAKEOFF))
         out["airborne"] = await gcs.wait(lambda m: m.get_type() == "HEARTBEAT" and px4_mode_of(m.custom_mode) == (4, 2))
-        await asyncio.sleep(1.0)
+        t_end = time.monotonic() + 6.0
+        while ap.plant.pos[2] > -0.5 and time.monotonic() < t_end:
+            await asyncio.sleep(0.05)
         out["z_takeoff"] = float(ap.plant.pos[2])
         gcs.cmd(mav.MAV_CMD_NAV_LAND)
         out["land"] = await gcs.wait(gcs.ack(mav.MAV_CMD_NAV_LAND))
@@ -183,7 +185,7 @@ def test_boot_mode_refusal_points_and_heartbeat_bits_are_px4s():
     assert out["takeoff"].result == mav.MAV_RESULT_ACCEPTED and out["airborne"] is not None
     a = out["airborne"]
     assert a.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and a.system_status == mav.MAV_STATE_ACTIVE
-    assert out["z_takeoff"] < -0.3                                               # it climbed (NED)
+    assert out["z_takeoff"] <= -0.5                                              # it climbed (NED)
     assert out["land"].result == mav.MAV_RESULT_ACCEPTED and out["land_hb"] is not None
 
 

@@ -35,7 +35,8 @@ import numpy as np
 
 from offboard.airframe import Airframe
 from offboard.mavlink.codec import odometry_fields
-from offboard.sim import TR_SIZE, TruthProbe, effective_config, make_plant
+from offboard.mission import effective_config
+from sitl.world import TR_SIZE, TruthProbe, make_plant
 from sitl.physics.sensors import FusedStateSensor
 
 from .commander import CRITICAL, INFO, SP_ACTUATOR, WARNING, Commander, CommanderParams, Mode
@@ -330,7 +331,7 @@ class Autopilot:
         self.server.state_published()
 
     def truth_for(self, time_usec: int) -> np.ndarray | None:
-        """The plant's truth row (offboard.sim TR_* layout, plant half) at the
+        """The plant's truth row (sitl.inproc TR_* layout, plant half) at the
         state stamped ``time_usec``; rows are handed out once."""
         return self._truth.pop(time_usec, None)
 
