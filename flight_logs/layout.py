@@ -161,11 +161,17 @@ def _unmapped_topics() -> tuple[TopicSpec, ...]:
 #: link statistics, sampled once per batch (not per control period)
 LINK_TOPIC = TopicSpec("link_stats", "MAVLink link statistics (inproc: NaN/0)", (
     Field("float", "rate_hz", "", 0, 1, "Hz", "state (ODOMETRY) receive rate"),
-    Field("float", "latency_ms", "", 0, 1, "ms", "state age when the controller read it"),
+    Field("float", "latency_ms", "", 0, 1, "ms", "state in -> command out inside the app, last period"),
     Field("uint32_t", "drops", "", 0, 1, "", "state messages lost (sequence gaps), total"),
     Field("uint32_t", "bad_packets", "", 0, 1, "", "bad CRC / garbage / bad ids / bad values, total"),
-    Field("uint32_t", "received", "", 0, 1, "", "packets received, total"),
-    Field("uint32_t", "stale", "", 0, 1, "", "control periods without a fresh state, total"),
+    Field("uint32_t", "received", "", 0, 1, "", "states received, total"),
+    Field("uint32_t", "stale", "", 0, 1, "", "control periods without a fresh state (lost + late), total"),
+    Field("uint32_t", "lost", "", 0, 1, "", "states lost in flight (gaps in the state clock, periods), total"),
+    Field("uint32_t", "late", "", 0, 1, "", "states too old to command from (link.max_state_age_s), total"),
+    Field("uint32_t", "bad_crc", "", 0, 1, "", "packets with a bad CRC, total"),
+    Field("uint32_t", "bad_signature", "", 0, 1, "", "unsigned or badly signed packets on a signed link, total"),
+    Field("float", "state_age_ms", "", 0, 1, "ms", "age of the state the last command was computed from (since it reached this host)"),
+    Field("float", "max_state_age_ms", "", 0, 1, "ms", "largest such age so far"),
 ))
 LINK_FIELDS = tuple(f.name for f in LINK_TOPIC.fields)
 

@@ -483,6 +483,10 @@ class ULogSink:
         self._next = b - 1 + self._batch
         self._wall1 = time.perf_counter()
 
+    def set_link_stats(self, provider: Callable[[], Any] | None) -> None:
+        """Who answers for the link (the flight session, once it runs)."""
+        self._link_stats = provider
+
     def _link_values(self) -> list:
         stats: Mapping | None = None
         if self._link_stats is not None:

@@ -80,6 +80,14 @@ def report_text(flight: LoggedFlight, summary: dict) -> str:
              f"   E0 {flight.cfg.tank.initial_J:g} J",
              ""]
     lines.append(_table(summary))
+    lk = flight.link
+    if lk and len(lk.get("t_s", ())) and "received" in lk:
+        def last(k, fmt="{:.0f}"):
+            v = lk.get(k)
+            return fmt.format(v[-1]) if v is not None and len(v) else "-"
+        lines += ["", f"link       {last('received')} states received, {last('lost')} lost, {last('late')} too late, "
+                  f"{last('bad_crc')} bad CRC, {last('bad_signature')} bad signature, {last('bad_packets')} bad in all; "
+                  f"state age at command {last('state_age_ms', '{:.1f}')} ms (max {last('max_state_age_ms', '{:.1f}')} ms)"]
     events = [m for m in flight.messages if not m[2].startswith("phase ")]
     if events:
         lines += ["", f"events     {len(events)}"]

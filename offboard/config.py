@@ -189,6 +189,9 @@ class LinkConfig:
     offboard_timeout_s: float = _f(0.5, "s", "COM_OF_LOSS_T: setpoint loss before the autopilot takes over", positive)
     state_timeout_periods: int = _f(10, "periods", "state older than this many control periods stops the commands", lambda v: None if v >= 1 else "must be >= 1")
     stream_rate_hz: float = _f(0.0, "Hz", "ODOMETRY rate to request (0: the control rate)", non_negative)
+    max_state_age_s: float = _f(0.02, "s", "a state that reached this host longer ago is never commanded from (the command is skipped, counted late)", positive)
+    stall_timeout_s: float = _f(0.25, "s", "no command sent for this long (wall clock: the vehicle flies on a held command) stops the commands; above this VM's scheduler stalls, below COM_OF_LOSS_T", positive)
+    command_retry_s: float = _f(0.15, "s", "OFFBOARD/ARM retried this often until acknowledged (faster than COM_OF_LOSS_T)", positive)
     signing_key: str = _f("", "", "path of a MAVLink 2 signing key file (32 bytes or hex); empty: unsigned")
 
 

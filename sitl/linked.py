@@ -89,7 +89,9 @@ async def fly_linked(cfg: Config, sc: Scenario, transport: str = "udp", realtime
     # Plant and app share one process: a scheduler stall (this kind of VM
     # shows 100-180 ms even idle) freezes both, it is not a stale link; the
     # simulated watchdog allows for it (on hardware link.state_timeout_periods).
-    kw = {"state_timeout_s": 0.3 if realtime else 2.0}
+    kw = {"state_timeout_s": 0.3 if realtime else 2.0,
+          # a lockstep plant waits for every answer: a state cannot go stale there
+          "max_state_age_s": ... if realtime else None}
     kw.update(app_kwargs or {})
     app = OffboardApp(cfg, sc, MavlinkAutopilotLink(ep), sinks=sinks, truth_source=AppTruth(ap.truth_for), **kw)
     if on_app is not None:

@@ -58,3 +58,42 @@ def msgid(packet: bytes) -> int:
     if len(packet) >= 10 and packet[0] == 0xFD:
         return packet[7] | (packet[8] << 8) | (packet[9] << 16)
     return -1
+
+
+def fly_against_a_plant_process(scenario: str = "paper-sim", sets=(), sinks=(), **app_kwargs):
+    """``hexa plant`` (real time) in its own process, the app here, over UDP:
+    a stall of this process leaves the plant running and its states queued.
+    Returns (AppResult, OffboardApp, the plant's stdout)."""
+    import asyncio
+    import os
+    import subprocess
+    import sys
+
+    from offboard.app.mavlink_link import APP_COMPID, APP_SYSID, MavlinkAutopilotLink
+    from offboard.app.session import OffboardApp
+    from offboard.config import load_config
+    from offboard.mavlink.links import MavlinkEndpoint, UdpTransport
+    from offboard.mission import load_scenario
+
+    cfg_sets = [s for s in sets if not s.startswith("scenario.")]
+    cfg, sc = load_config(None, cfg_sets), load_scenario(scenario, [s for s in sets if s.startswith("scenario.")])
+    t_app = UdpTransport(("127.0.0.1", 0))
+    port = t_app.local[1]
+    cmd = [sys.executable, "-m", "sitl.runner", "--realtime", "--scenario", scenario, "--offboard-port", str(port),
+           "--offboard-listen-port", "0", "--gcs-port", "0"] + [a for s in sets for a in ("--set", s)]
+    plant = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    try:
+        ep = MavlinkEndpoint(t_app, APP_SYSID, APP_COMPID, name=f"udpin://127.0.0.1:{port}")
+        app_kwargs.setdefault("heartbeat_timeout_s", 90.0)      # a cold numba cache compiles first
+        app = OffboardApp(cfg, sc, MavlinkAutopilotLink(ep), sinks=list(sinks), **app_kwargs)
+        res = asyncio.run(app.run())
+        ep.close()
+    finally:
+        plant.terminate()
+        try:
+            out, _ = plant.communicate(timeout=10)
+        except subprocess.TimeoutExpired:
+            plant.kill()
+            out, _ = plant.communicate()
+    return res, app, out

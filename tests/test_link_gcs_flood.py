@@ -53,7 +53,7 @@ def test_mutated_frames_flooding_the_gcs_port_cost_the_offboard_flight_no_period
     state = {}
 
     def add_gcs(app):
-        ap = app.truth_source.__self__           # the plant fly_linked made
+        ap = app.truth_source.plant_half.__self__     # the plant fly_linked made
         gcs_t = UdpTransport(("127.0.0.1", 0), ("127.0.0.1", 9))
         ap.add_link(gcs_t, "gcs", name="gcs")
         state["ap"] = ap

@@ -44,10 +44,10 @@ def _fly_with_app_key(app_key):
 def test_a_signing_plant_refuses_unsigned_commands():
     res, ap = _fly_with_app_key(None)
     c = ap.endpoints[0].counters
-    assert c.rx_unsigned_rejected > 10          # heartbeats, commands, rotor setpoints
+    assert c.rx_unsigned_rejected >= 5          # heartbeats, commands
     assert c.by_type.get("COMMAND_LONG", 0) == 0 and c.by_type.get("SET_ACTUATOR_CONTROL_TARGET", 0) == 0
     assert not ap.armed and ap.mode_name == "AUTO_LOITER" and ap.steps_total == 0
-    assert res.status == "refused" and "OFFBOARD refused" in res.message
+    assert res.status == "refused" and "no AUTOPILOT_VERSION" in res.message     # nothing it sends is believed
 
 
 def test_a_wrong_key_is_refused_both_ways():

@@ -43,6 +43,7 @@ class AutopilotLink:
     ``landed``        LANDED_ON_GROUND / LANDED_IN_AIR / LANDED_UNKNOWN
     ``counters``      packet counters (``as_dict()``, ``bad_total()``)
     ``rx_time_ns``    perf_counter_ns of the read that carried the current message
+    ``rx_stamp_ns``   CLOCK_REALTIME ns the current message reached this host (0: unknown)
     """
 
     name = "link"
@@ -54,6 +55,7 @@ class AutopilotLink:
         self.mode_name = "UNKNOWN"
         self.landed = LANDED_UNKNOWN
         self.rx_time_ns = 0
+        self.rx_stamp_ns = 0
         # set by the session
         self.on_state: Callable[[int, np.ndarray, int], None] | None = None   # (time_usec, x, t_in_ns)
         self.on_status: Callable[[], None] | None = None
@@ -80,6 +82,11 @@ class AutopilotLink:
 
     def warn(self, kind: str, msg: str, *args) -> None:
         """Rate-limited warning about bad input."""
+
+    async def check_autopilot(self) -> str:
+        """Why this autopilot will not take our rotor commands ('' if it will):
+        its identity and capabilities, asked before arming."""
+        return ""
 
     async def command(self, cmd: str, *params: float, retries: int = 3, timeout: float = 1.0) -> int | None:
         """A vehicle command (CMD_*), retried; the autopilot's result

@@ -7,12 +7,14 @@ first, and maps the session's vehicle commands onto COMMAND_LONG.
 """
 from __future__ import annotations
 
+import asyncio
+
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from offboard.geometry import quat_is_valid
-from offboard.mavlink.codec import (PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, checked_state_from_odometry,
-                                    px4_mode_name)
+from offboard.mavlink.codec import (CAP_SET_ACTUATOR_TARGET, PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD,
+                                    checked_state_from_odometry, px4_mode_name, px4_version_of, warm_kernels)
 from offboard.mavlink.links import MavlinkEndpoint
 
 from .link import CMD_ARM, CMD_DISARM, CMD_LAND, CMD_OFFBOARD, CMD_STATE_RATE, LANDED_IN_AIR, LANDED_ON_GROUND, \
@@ -44,6 +46,48 @@ class MavlinkAutopilotLink(AutopilotLink):
         self._act = mav.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [0.0] * 8)
         self._cmd_buf = [0.0] * 8
         self._pending: dict[int, str] = {}     # MAVLink command id -> session command awaiting its ACK
+        self.autopilot_type = None
+        self._chunks: dict[int, list] = {}
+        self.version = None                    # AUTOPILOT_VERSION, once it came
+        self._version_seen = None
+
+    @property
+    def rx_stamp_ns(self) -> int:
+        return self.ep.rx_stamp_ns
+
+    @rx_stamp_ns.setter
+    def rx_stamp_ns(self, v) -> None:
+        pass                                   # the endpoint keeps it
+
+    async def check_autopilot(self) -> str:
+        """PX4 up to v1.13 with the actuator-target capability takes
+        SET_ACTUATOR_CONTROL_TARGET; v1.14+ ignores it (its mixers are gone)."""
+        if self.autopilot_type != mav.MAV_AUTOPILOT_PX4:
+            return (f"the autopilot is not PX4 (MAV_AUTOPILOT {self.autopilot_type}): its handling of "
+                    "SET_ACTUATOR_CONTROL_TARGET is unknown, refusing to stream rotor commands")
+        self._version_seen = asyncio.Event()
+        ts, tc = self.target
+        for attempt in range(4):
+            if self.version is not None:
+                break
+            self.ep.send(mav.MAVLink_command_long_message(ts, tc, mav.MAV_CMD_REQUEST_MESSAGE, attempt,
+                                                          float(mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION),
+                                                          *[float("nan")] * 6))
+            try:
+                await asyncio.wait_for(self._version_seen.wait(), 0.5)
+            except asyncio.TimeoutError:
+                pass
+        v = self.version
+        if v is None:
+            return "the autopilot did not say which PX4 it is (no AUTOPILOT_VERSION): refusing to stream rotor commands"
+        ver = px4_version_of(v.flight_sw_version)
+        where = "fly it over PX4's zenoh bridge instead: hexa fly --connect zenoh/tcp/HOST:PORT (offboard/px4_zenoh/README.md)"
+        if ver >= (1, 14, 0):
+            return (f"PX4 v{ver[0]}.{ver[1]}.{ver[2]} ignores SET_ACTUATOR_CONTROL_TARGET (removed in v1.14): {where}")
+        if not v.capabilities & CAP_SET_ACTUATOR_TARGET:
+            return (f"PX4 v{ver[0]}.{ver[1]}.{ver[2]} does not advertise the actuator-target capability "
+                    f"(AUTOPILOT_VERSION.capabilities {v.capabilities:#x}): {where}")
+        return ""
 
     @property
     def tap(self):
@@ -54,6 +98,7 @@ class MavlinkAutopilotLink(AutopilotLink):
         self.ep.tap = fn
 
     def attach(self, loop) -> None:
+        warm_kernels()                         # the decode kernel, before the first state arrives
         self.ep.on_message = self._on_message
         self.ep.attach(loop)
 
@@ -111,7 +156,27 @@ class MavlinkAutopilotLink(AutopilotLink):
                                LANDED_UNKNOWN if ls == mav.MAV_LANDED_STATE_UNDEFINED else LANDED_IN_AIR)
         elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
             if self._from_target(m):
-                self._got_text(m.text)
+                self._on_statustext(m)
+        elif mid == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            if self._from_target(m):
+                self.version = m
+                if self._version_seen is not None:
+                    self._version_seen.set()
+
+    def _on_statustext(self, m) -> None:
+        """STATUSTEXT, reassembled when the autopilot split it (same id, chunk_seq 0, 1, ...)."""
+        text = m.text if isinstance(m.text, str) else m.text.decode("utf-8", "replace")
+        mid = getattr(m, "id", 0) or 0
+        if not mid:
+            self._got_text(text)
+            return
+        parts = self._chunks.setdefault(mid, [])
+        parts.append(text)
+        if len(text.encode()) < 50:                # the last chunk
+            del self._chunks[mid]
+            self._got_text("".join(parts))
+        elif len(self._chunks) > 16:
+            self._chunks.clear()
 
     def _from_target(self, m) -> bool:
         return self.target is not None and m.get_srcSystem() == self.target[0] and m.get_srcComponent() == self.target[1]
@@ -128,6 +193,7 @@ class MavlinkAutopilotLink(AutopilotLink):
                             f"{'armed' if armed else 'disarmed'}")
         elif not self._from_target(m):
             return
+        self.autopilot_type = m.autopilot
         self.armed, self.custom_mode = armed, m.custom_mode
         self.in_offboard = ((m.custom_mode >> 16) & 0xFF) == PX4_MAIN_OFFBOARD
         self.mode_name = px4_mode_name(m.custom_mode)

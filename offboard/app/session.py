@@ -44,7 +44,7 @@ from offboard.mission import Scenario, effective_config
 from offboard.safety import LossOfControl
 
 from .link import (CMD_ARM, CMD_DISARM, CMD_LAND, CMD_OFFBOARD, CMD_STATE_RATE, LANDED_ON_GROUND, RESULT_ACCEPTED,
-                   AutopilotLink)
+                   RESULT_NAMES, AutopilotLink)
 from .watchdog import DUPLICATE, FRESH, STALE, StateWatchdog
 
 log = logging.getLogger("hexa.app")
@@ -80,7 +80,8 @@ class OffboardApp:
     def __init__(self, cfg, scenario: Scenario, link: AutopilotLink, *, sinks=(), truth_source=None,
                  confirm=None, state_timeout_s: float | None = None, heartbeat_timeout_s: float = 10.0,
                  exit_hold_s: float = 1.0, backoff_m: float = 0.1, land_timeout_s: float = 60.0,
-                 prime_s: float = 1.2, link_lost_s: float = 5.0, command_timeout_s: float = 1.0):
+                 prime_s: float = 1.2, link_lost_s: float = 5.0, command_timeout_s: float = 1.0,
+                 max_state_age_s: float | None = ...):
         self.cfg = cfg = effective_config(cfg, scenario)
         self.sc = scenario
         self.link = link
@@ -95,8 +96,17 @@ class OffboardApp:
         ts = truth_source
         self.rec = FlightRecord(ts.width if ts else 0, truth_fields=ts.fields if ts else None, capacity=self.n_flight + int(exit_hold_s / self.Ts) + 64)
         n_per = cfg.link.state_timeout_periods
+        # a gap of n_per periods in the state clock is lost states; a wall-clock
+        # stall_timeout_s without a command sent is a stalled app or link
         self.watchdog = StateWatchdog(max_gap_us=n_per * self.Ts_us,
-                                      timeout_s=state_timeout_s if state_timeout_s is not None else n_per * self.Ts)
+                                      timeout_s=state_timeout_s if state_timeout_s is not None else cfg.link.stall_timeout_s)
+        # never command from a state older than this (None: off, for a lockstep
+        # plant that waits for every answer)
+        age = cfg.link.max_state_age_s if max_state_age_s is ... else max_state_age_s
+        self.max_state_age_ns = None if age is None else int(age * 1e9)
+        self.stats = {"received": 0, "lost": 0, "late": 0, "state_age_ms": float("nan"), "max_state_age_ms": 0.0}
+        self._last_cmd_wall = 0.0
+        self._texts: list[tuple[float, str]] = []
         self.state_timeout_s = self.watchdog.timeout_s
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.exit_hold_periods = int(round(exit_hold_s / self.Ts))
@@ -143,6 +153,8 @@ class OffboardApp:
         for snk in self.sinks:
             if getattr(snk, "status", "absent") is None:
                 snk.status = self.link_status
+            if hasattr(snk, "set_link_stats"):       # the flight log's link_stats topic
+                snk.set_link_stats(self.link_stats)
 
     @property
     def armed(self) -> bool:
@@ -159,6 +171,22 @@ class OffboardApp:
                 "latency_ms": (lat[-1] / 1e6) if len(lat) else float("nan"),
                 "drops": int(c.tx_dropped), "bad_packets": int(c.bad_total()),
                 "state_age_ms": (now - self._last_state_wall) * 1e3 if self._last_state_wall else float("nan")}
+
+    def link_stats(self) -> dict:
+        """What the link delivered, for the flight log's ``link_stats`` topic:
+        states received / lost (gaps in the state clock, in periods) / too late
+        to command from, bad CRC / signature / all bad input, the age of the
+        state the last command was computed from (ms)."""
+        c = self.link.counters
+        st = self.stats
+        lat = self.latency
+        return {"rate_hz": float(self.stream_rate_hz if self._n_states else 0.0),
+                "latency_ms": (lat[-1] / 1e6) if len(lat) else float("nan"),
+                "drops": st["lost"], "lost": st["lost"], "late": st["late"], "received": st["received"],
+                "bad_packets": int(c.bad_total()), "bad_crc": int(getattr(c, "rx_bad_crc", 0)),
+                "bad_signature": int(getattr(c, "rx_bad_signature", 0)) + int(getattr(c, "rx_unsigned_rejected", 0)),
+                "stale": st["lost"] + st["late"], "state_age_ms": st["state_age_ms"],
+                "max_state_age_ms": st["max_state_age_ms"]}
 
     def _event(self, text: str, level=logging.INFO) -> None:
         self.events.append((time.monotonic() - self._wall0, text))
@@ -183,7 +211,15 @@ class OffboardApp:
         self._event(text)
 
     def _on_text(self, text: str) -> None:
+        self._texts = (self._texts + [(time.monotonic(), text)])[-8:]
         self._event(f"autopilot: {text}")
+
+    def _refusal(self, what: str, res, since: float) -> str:
+        """One line: what was refused, and why in the autopilot's own words
+        (its STATUSTEXT since the request), never a bare result number."""
+        said = [t for w, t in self._texts if w >= since - 0.05]
+        name = RESULT_NAMES.get(res, "no answer") if res is not None else "no answer"
+        return f"{what} refused by the autopilot: " + (f"{said[-1]} ({name})" if said else name)
 
     def _on_status(self) -> None:
         lk = self.link
@@ -225,6 +261,10 @@ class OffboardApp:
                 c.rx_out_of_order += 1
                 self.link.warn("out of order", "state at %d us after %d us dropped", tu, last)
             return
+        st = self.stats
+        st["received"] += 1
+        if last >= 0 and self._t0_us is not None and self.commanding:
+            st["lost"] += max(0, int(round((tu - last) / self.Ts_us)) - 1)
         x = self._x_new
         x[:] = x_in
         self._last_tu = tu
@@ -235,6 +275,20 @@ class OffboardApp:
         self._x_new, self.x = self.x, x
         self.have_state = True
         if not self.commanding:
+            return
+        stamp = self.link.rx_stamp_ns
+        age_ns = time.time_ns() - stamp if stamp else 0
+        if self.max_state_age_ns is not None and age_ns > self.max_state_age_ns and self._t0_us is not None:
+            # queued behind a stall: never a command computed on it
+            st["late"] += 1
+            self.link.warn("late state", "state at %d us reached us %.1f ms ago (limit %.1f ms): not commanded",
+                           tu, age_ns / 1e6, self.max_state_age_ns / 1e6)
+            return
+        gap = time.monotonic() - self._last_cmd_wall
+        if self._t0_us is not None and gap > self.watchdog.timeout_s:
+            # the vehicle flew on a held command that long: whatever stalled, stop
+            self._trip(f"state stale: no command sent for {gap * 1e3:.0f} ms "
+                       f"(limit {self.watchdog.timeout_s * 1e3:.0f} ms): the app or the link stalled")
             return
         if self._t0_us is None:
             self._t0_us = tu
@@ -257,8 +311,16 @@ class OffboardApp:
         lost = self.loss_of_control.check(x, out[O_SAT])
         if lost:
             self._trip(lost, status="lost_control", what="LOST CONTROL")
+        elif (self.max_state_age_ns is not None and stamp
+              and time.time_ns() - stamp > self.max_state_age_ns):
+            st["late"] += 1              # the step itself was held up: this command is stale too
         else:
+            a_ms = (time.time_ns() - stamp) / 1e6 if stamp else float("nan")
             self.link.send_rotors(tu, out[O_CMD:O_CMD + 6])
+            self._last_cmd_wall = time.monotonic()
+            st["state_age_ms"] = a_ms
+            if a_ms > st["max_state_age_ms"]:
+                st["max_state_age_ms"] = a_ms
         self.latency.append(time.perf_counter_ns() - t_in)
         # -- then the record ------------------------------------------
         truth = None
@@ -282,6 +344,7 @@ class OffboardApp:
         self.stage = "flight"
         self.commanding = True
         self._t0_us = None
+        self._last_cmd_wall = time.monotonic()
         self._event("armed in OFFBOARD: the flight starts with the next state")
 
     def _begin_exit(self, k: int, x: np.ndarray) -> None:
@@ -460,6 +523,9 @@ class OffboardApp:
         if off > 1.0:
             raise Refused(f"the first command frame is {off:.2f} m from the end-effector (> 1 m): "
                           "start closer to the scenario's initial pose")
+        why = await self.link.check_autopilot()
+        if why:
+            raise Refused(why)
         # load the compiled controller now, not in the first control period,
         # and keep what exists out of the garbage collector's full passes
         FlightComputer(self.cfg, self.sc).tick(0.0, x.copy())
@@ -481,23 +547,27 @@ class OffboardApp:
         if self._abort:
             raise Refused("aborted by the operator before arming")
         self.stage = "arming"
+        # the setpoint stream goes on until the ACK that starts the flight
+        # (_begin_flight stops it), and a lost command is retried well within
+        # COM_OF_LOSS_T: one lost packet must not hand the vehicle to the failsafe
+        retry = min(self.cfg.link.command_retry_s, 0.5 * self.cfg.link.offboard_timeout_s)
+        tries = max(3, int(round(min(3.0, 3 * self.command_timeout_s) / retry)))
         if not self.link.in_offboard:
             if self.armed:            # in the air already (pilot took off): this switch takes over
-                self._priming = False
                 self._start_on_ack = CMD_OFFBOARD
-            res = await self._command(CMD_OFFBOARD)
+            t_ask = time.monotonic()
+            res = await self._command(CMD_OFFBOARD, retries=tries, timeout=retry)
             if res != RESULT_ACCEPTED:
                 self._start_on_ack = None
-                raise Refused(f"OFFBOARD refused by the autopilot (result {res})")
+                raise Refused(self._refusal("OFFBOARD", res, t_ask))
         if not self.armed and self.stage != "flight":
-            self._priming = False
             self._start_on_ack = CMD_ARM
-            res = await self._command(CMD_ARM)
+            t_ask = time.monotonic()
+            res = await self._command(CMD_ARM, retries=tries, timeout=retry)
             if res != RESULT_ACCEPTED:
                 self._start_on_ack = None
-                raise Refused(f"arming refused by the autopilot (result {res})")
+                raise Refused(self._refusal("arming", res, t_ask))
         elif self.stage != "flight":
-            self._priming = False
             self._begin_flight()
 
     async def _sleep_unless_abort(self, s: float) -> None:
@@ -509,7 +579,8 @@ class OffboardApp:
         while True:
             await asyncio.sleep(max(self.Ts, min(0.005, self.state_timeout_s / 4)))
             if self.commanding and self._t0_us is not None:
-                why = self.watchdog.check_age(time.monotonic() - self._last_state_wall)
+                why = self.watchdog.check_age(time.monotonic() - max(self._last_cmd_wall, self._last_state_wall
+                                                                     if self.max_state_age_ns is None else 0.0))
                 if why:
                     self._trip(why)
             elif self.commanding and self._t0_us is None and time.monotonic() - self._last_state_wall > 1.0:

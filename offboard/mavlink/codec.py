@@ -169,3 +169,13 @@ def all_finite(values) -> bool:
         if not math.isfinite(v):
             return False
     return True
+
+
+def warm_kernels() -> None:
+    """Compile (or load from the cache) the link's kernels now, before any
+    real-time period needs them."""
+    x = np.zeros(13)
+    x[3] = 1.0
+    f = np.empty(13)
+    encode_odometry(x, f)
+    _checked_kernel(f, np.empty(13), _QUAT_TOL, True)

@@ -136,8 +136,14 @@ class Transport:
 
 
 class Datagram(bytes):
-    """One UDP datagram; ``src`` is the (host, port) it came from."""
+    """One UDP datagram; ``src`` is the (host, port) it came from, ``stamp_ns``
+    when the kernel received it (CLOCK_REALTIME, ns; 0 if unknown)."""
     src = None
+    stamp_ns = 0
+
+
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_TIMESPEC = struct.Struct("@qq")
 
 
 class UdpTransport(Transport):
@@ -169,6 +175,13 @@ class UdpTransport(Transport):
             self.sock.close()
             raise LinkError(f"udp {bind[0]}:{bind[1]}: cannot bind ({e.strerror})") from None
         self.sock.setblocking(False)
+        # the kernel's receive time of each datagram: how old a state really is
+        # when the app gets to it (a stall in the app leaves states queued)
+        try:
+            self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+            self._stamped = True
+        except OSError:
+            self._stamped = False
         self.remote = remote
         self.learn_remote = learn_remote
         self.peer = None
@@ -204,9 +217,13 @@ class UdpTransport(Transport):
     def read(self, limit: int | None = None) -> list[bytes]:
         out = []
         peer = self.peer
+        stamped = self._stamped
         while limit is None or len(out) < limit:
             try:
-                data, addr = self.sock.recvfrom(65535)
+                if stamped:
+                    data, anc, _flags, addr = self.sock.recvmsg(65535, 64)
+                else:
+                    data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, InterruptedError):
                 return out
             except OSError:   # ICMP port unreachable surfaces here on Linux
@@ -220,6 +237,11 @@ class UdpTransport(Transport):
                 self.remote = addr
             d = Datagram(data)
             d.src = addr
+            if stamped:
+                for level, kind, cdata in anc:
+                    if kind == _SO_TIMESTAMPNS and len(cdata) >= _TIMESPEC.size:
+                        sec, nsec = _TIMESPEC.unpack_from(cdata)
+                        d.stamp_ns = sec * 1_000_000_000 + nsec
             out.append(d)
         return out
 
@@ -538,6 +560,7 @@ class MavlinkEndpoint:
             s.allow_unsigned_callback = lambda _mav, msgid: msgid in _UNSIGNED_OK
         self._loop = None
         self.rx_time_ns = 0
+        self.rx_stamp_ns = 0           # CLOCK_REALTIME ns the current message reached this host
         self.tap: Callable[[bytes], None] | None = None
         # a datagram holds whole frames: a partial one at its end is never
         # completed by the next datagram's bytes (it would swallow them)
@@ -679,10 +702,12 @@ class MavlinkEndpoint:
         self.rx_time_ns = time.perf_counter_ns()     # when the bytes left the socket (latency origin)
         tr = self.transport
         items = tr.read(limit)
+        now_ns = time.time_ns() if items else 0
         for data in items:
             msgs = self.feed(data)
             if msgs:
                 tr.verified(data)
+            self.rx_stamp_ns = getattr(data, "stamp_ns", 0) or now_ns
             for m in msgs:
                 if cb is not None:
                     try:

@@ -107,7 +107,16 @@ class Autopilot:
         self.answered_in_time = 0     # steps whose command answered the previous state
         self.answered_late = 0
         self.server = MavlinkServer(self, signing_key)
+        self._warm_kernels(cfg, scenario, true_vehicle)
 
+    def _warm_kernels(self, cfg, scenario, true_vehicle) -> None:
+        """Compile (or load) every kernel a flight steps now, never in its
+        first real-time period: a throwaway plant steps once, the autopilot's
+        own controller allocates once."""
+        spare = make_plant(cfg, scenario, true_vehicle)
+        spare.advance(np.asarray(self.plant.hover_thrust(), float), self.Ts)
+        self.nav.hold_thrust(self.x, self.x[0:3].copy(), np.zeros(3), 0.0)
+        self.plant.thrust_from_commands(np.full(6, 0.5))
     # ------------------------------------------------------------------
     # front ends
     def add_link(self, transport, kind: str = "onboard", name: str | None = None):

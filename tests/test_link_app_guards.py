@@ -1,0 +1,139 @@
+"""What the app checks and does so that a hostile or unlucky link never flies
+the vehicle on bad grounds: it asks the autopilot what it is before arming
+(a PX4 that ignores the actuator stream is refused, the zenoh transport
+named), it shows the autopilot's own reason for a refusal, its take-over
+survives lost commands, it never commands from a state older than
+``link.max_state_age_s`` and it stops when it stalled longer than
+``link.stall_timeout_s``; what the link delivered reaches the flight log."""
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as mav
+
+from flight_logs.reader import read_flight
+from flight_logs.recorder import ULogSink
+from flight_logs.report import report_text
+from flight_logs.reader import summary_from_log
+from offboard.config import load_config
+from offboard.mission import load_scenario
+from sitl.autopilot import streams
+from sitl.linked import fly_linked
+
+from link_faults import FaultyTransport, fly_against_a_plant_process, msgid
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
+
+
+def _short(d=3.0):
+    return load_config(), load_scenario("paper-sim", [f"scenario.duration_s={d}"])
+
+
+@pytest.mark.parametrize("version, caps, says", [
+    ((1, 14, 0), streams.CAPABILITIES, "PX4 v1.14.0 ignores SET_ACTUATOR_CONTROL_TARGET"),
+    ((1, 13, 3), streams.CAPABILITIES & ~(1 << 10), "does not advertise the actuator-target capability"),
+])
+def test_the_app_refuses_a_px4_that_would_ignore_the_rotor_stream_and_names_the_zenoh_transport(
+        monkeypatch, version, caps, says):
+    monkeypatch.setattr(streams, "PX4_VERSION", version)
+    monkeypatch.setattr(streams, "CAPABILITIES", caps)
+    res, ap, app = asyncio.run(fly_linked(*_short()))
+    assert res.status == "refused" and says in res.message
+    assert "zenoh" in res.message
+    assert not ap.armed and ap.steps_total == 0 and ap.mode_name == "AUTO_LOITER"
+
+
+def test_a_refusal_says_the_autopilots_reason_not_a_result_number():
+    # too short a setpoint stream: PX4 takes OFFBOARD while disarmed, refuses at ARM
+    res, ap, app = asyncio.run(fly_linked(*_short(), app_kwargs={"prime_s": 0.2}))
+    assert res.status == "refused"
+    assert res.message.startswith("arming refused by the autopilot: Arming denied: offboard signal lost")
+    assert "(denied)" in res.message and "result" not in res.message
+    assert not ap.armed
+
+
+def test_the_take_over_survives_lost_offboard_and_arm_commands():
+    dropped = []
+
+    def lose_first_commands(datagrams):
+        out = []
+        for d in datagrams:
+            if msgid(d) == mav.MAVLINK_MSG_ID_COMMAND_LONG:
+                m = mav.MAVLink(None).parse_buffer(d)[0]
+                if m.command in (mav.MAV_CMD_DO_SET_MODE, mav.MAV_CMD_COMPONENT_ARM_DISARM) and \
+                        sum(1 for c in dropped if c == m.command) < 2:
+                    dropped.append(m.command)
+                    continue
+            out.append(d)
+        return out
+    cfg, sc = _short()
+    res, ap, app = asyncio.run(fly_linked(cfg, sc, wrap_plant_transport=lambda t: FaultyTransport(t, rx_hook=lose_first_commands)))
+    assert dropped.count(mav.MAV_CMD_DO_SET_MODE) == 2 and dropped.count(mav.MAV_CMD_COMPONENT_ARM_DISARM) == 2
+    assert res.status == "completed", res.message
+    assert not any(t.startswith("Failsafe") for _, t in ap.events)
+
+
+class StallAt:
+    """Blocks the event loop (the app and, in one process, the plant) once."""
+
+    def __init__(self, t_s, stall_s):
+        self.t_s, self.stall_s, self.done = t_s, stall_s, False
+
+    def on_row(self, rec, i):
+        if not self.done and rec.t[i] >= self.t_s:
+            self.done = True
+            time.sleep(self.stall_s)
+
+
+def test_states_queued_behind_a_stall_are_never_commanded_and_the_flight_goes_on():
+    cfg = load_config()
+    # the wall-clock limit well above this shared VM's own stalls: only the age gate is under test
+    res, app, _ = fly_against_a_plant_process(sets=["scenario.duration_s=3.0"], sinks=[StallAt(1.5, 0.12)],
+                                              state_timeout_s=1.0)
+    assert res.status == "completed", res.message
+    st = app.stats
+    assert st["late"] >= 5                                     # ~30 states queued up during 120 ms
+    assert st["max_state_age_ms"] <= cfg.link.max_state_age_s * 1e3
+
+
+def test_a_stall_longer_than_the_stall_timeout_stops_the_commands():
+    cfg = load_config()
+    res, app, _ = fly_against_a_plant_process(sets=["scenario.duration_s=3.0"], sinks=[StallAt(1.5, 0.5)],
+                                              land_timeout_s=20.0)
+    assert res.status == "failsafe", res.message
+    assert "stalled" in res.message or "no new state" in res.message
+    assert app.stats["max_state_age_ms"] <= cfg.link.max_state_age_s * 1e3
+    assert app.rec.view("t")[-1] < 2.0                        # nothing computed after the stall was commanded
+
+
+def test_link_statistics_reach_the_flight_log_and_its_report(tmp_path):
+    cfg, sc = _short(3.0)
+    lost = {"n": 0}
+
+    def lose(datagrams):
+        out = []
+        for d in datagrams:
+            if msgid(d) == mav.MAVLINK_MSG_ID_ODOMETRY:
+                lost["n"] += 1
+                if lost["n"] in (500, 600, 601):
+                    continue
+                if lost["n"] == 700:
+                    b = bytearray(d)
+                    b[20] ^= 0xFF
+                    out.append(bytes(b))                        # a bad CRC
+                    continue
+            out.append(d)
+        return out
+    sink = ULogSink(tmp_path / "f.ulg", cfg, sc, transport="udp", lockstep=True)
+    res, ap, app = asyncio.run(fly_linked(cfg, sc, sinks=[sink], wrap_app_transport=lambda t: FaultyTransport(t, rx_hook=lose)))
+    sink.close()
+    assert res.status == "completed", res.message
+    fl = read_flight(tmp_path / "f.ulg")
+    lk = fl.link
+    assert lk["received"][-1] > 700 and lk["lost"][-1] == 4 and lk["bad_crc"][-1] == 1
+    assert lk["late"][-1] == 0 and lk["bad_signature"][-1] == 0
+    assert 0.0 <= lk["state_age_ms"][-1] < 50.0
+    text = report_text(fl, summary_from_log(fl))
+    assert "link " in text and " lost" in text and "1 bad CRC" in text
