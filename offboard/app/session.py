@@ -528,7 +528,9 @@ class OffboardApp:
             raise Refused(why)
         # load the compiled controller now, not in the first control period,
         # and keep what exists out of the garbage collector's full passes
-        FlightComputer(self.cfg, self.sc).tick(0.0, x.copy())
+        warm = FlightComputer(self.cfg, self.sc)
+        out = warm.tick(0.0, x.copy())
+        LossOfControl(self.cfg.safety, self.sc, self.Ts).check(x.copy(), out[O_SAT])
         gc.collect()
         gc.freeze()
         self._event(f"preflight ok: state {got:.0f} Hz, thrust margin {margin:.1f} x hover, "
