@@ -12,6 +12,8 @@ import argparse
 import os
 import sys
 
+from .argtypes import non_negative_int
+
 GROUP = "hexa.commands"
 
 
@@ -24,13 +26,13 @@ def add_config_args(p: argparse.ArgumentParser, scenario_default: str | None = "
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override any config key (tank.eta1=0.7) or scenario key "
                         "(scenario.phases.regulate.force_N=12); repeatable, validated")
-    p.add_argument("--seed", type=int, help="random seed (sensor noise)")
+    p.add_argument("--seed", type=non_negative_int, help="random seed (sensor noise)")
 
 
 def load_inputs(args):
-    """(Config, Scenario) from --config/--set/--scenario, validated."""
-    from .config import ConfigError, load_config
-    from .mission import load_scenario
+    """(Config, Scenario) from --config/--set/--scenario (and --no-tank,
+    --topology, --seed), validated; --set always wins."""
+    from .mission import load_flight
     sets = list(getattr(args, "set", []) or [])
     if getattr(args, "no_tank", False):
         sets.append("tank.enabled=false")
@@ -38,14 +40,7 @@ def load_inputs(args):
         sets.append(f'tank.topology="{args.topology}"')
     if getattr(args, "seed", None) is not None:
         sets.append(f"sim.seed={args.seed}")
-    for s in sets:
-        if "=" not in s:
-            raise ConfigError(f"--set {s!r}: expected KEY=VALUE")
-    cfg_sets = [s for s in sets if not s.strip().startswith("scenario.")]
-    sc_sets = [s for s in sets if s.strip().startswith("scenario.")]
-    cfg = load_config(getattr(args, "config", None), cfg_sets)
-    sc = load_scenario(args.scenario, sc_sets)
-    return cfg, sc
+    return load_flight(getattr(args, "config", None), sets, args.scenario)
 
 
 # ---- the flight stack's own small commands ---------------------------------
@@ -58,17 +53,24 @@ def add_config_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--describe", action="store_true", help="every key with default, unit and meaning")
+    p.add_argument("--json", action="store_true", help="JSON instead of TOML")
 
 
 def config_main(args) -> int:
+    """The effective config as TOML that ``--config`` reads back unchanged
+    (or as JSON); or, with --describe, the reference of every key."""
     import json
+    from flight_logs.toml_text import dumps
     from .config import describe, load_config, to_dict
     if args.describe:
         for key, default, unit, doc in describe():
             print(f"{key:<45} {str(default):<28} {unit:<10} {doc}")
         return 0
     cfg = load_config(args.config, args.set)
-    print(json.dumps(to_dict(cfg), indent=2))
+    if args.json:
+        print(json.dumps(to_dict(cfg), indent=2))
+    else:
+        sys.stdout.write(dumps(to_dict(cfg), header="hexa config: the effective config (use with --config FILE)"))
     return 0
 
 
@@ -116,7 +118,8 @@ def build_parser(argv=(), commands: dict | None = None) -> argparse.ArgumentPars
     """The parser; only the command named in ``argv`` gets its flags (the
     others are listed by name and help)."""
     commands = discover() if commands is None else commands
-    ap = argparse.ArgumentParser(prog="hexa", description="Energy-tank wrench/impedance control of a "
+    from .argtypes import OneLineParser
+    ap = OneLineParser(prog="hexa", description="Energy-tank wrench/impedance control of a "
                                  "fully-actuated hexarotor: simulator, offboard app, logs, telemetry.")
     sub = ap.add_subparsers(dest="cmd", metavar="COMMAND")
     chosen = next((a for a in argv if not a.startswith("-")), None)

@@ -64,6 +64,12 @@ def both(*checks):
     return chk
 
 
+def zenoh_endpoints(v):
+    from .argtypes import ENDPOINT_FORM
+    bad = [e for e in v if not isinstance(e, str) or not ENDPOINT_FORM.match(e)]
+    return f"{bad[0]!r} is not a zenoh endpoint <protocol>/<address> (e.g. tcp/127.0.0.1:7447)" if bad else None
+
+
 def one_of(*choices):
     def chk(v):
         return None if v in choices else f"must be one of {', '.join(map(repr, choices))}"
@@ -178,8 +184,8 @@ class TelemetryConfig:
     enabled: bool = _f(True, "", "publish telemetry over zenoh")
     vehicle_id: str = _f("hexa1", "", "key prefix hexa/<vehicle_id>/...")
     mode: str = _f("peer", "", "zenoh mode", one_of("peer", "client"))
-    listen: list = _fl(["tcp/127.0.0.1:7447"], "", "zenoh listen endpoints")
-    connect: list = _fl([], "", "zenoh endpoints to connect to (a router in client mode)")
+    listen: list = _fl(["tcp/127.0.0.1:7447"], "", "zenoh listen endpoints", zenoh_endpoints)
+    connect: list = _fl([], "", "zenoh endpoints to connect to (a router in client mode)", zenoh_endpoints)
     multicast_scouting: bool = _f(False, "", "zenoh multicast scouting")
     max_rate_hz: float = _f(50.0, "Hz", "per-topic publish rate limit", positive)
 
@@ -360,6 +366,10 @@ def read_toml(path: str | Path) -> dict:
         raise ConfigError(f"{p}: no such file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML ({e})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not a text file (expected TOML)") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: is a folder, expected a TOML file") from None
     except OSError as e:
         raise ConfigError(f"{p}: cannot read ({e.strerror})") from None
 

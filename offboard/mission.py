@@ -6,6 +6,7 @@ Pure: a scenario + time gives a reference vector, no I/O besides loading.
 from __future__ import annotations
 
 import bisect
+import copy
 import dataclasses
 import math
 from dataclasses import dataclass, field
@@ -15,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import (ConfigError, VehicleConfig, _f, _fl, apply_set, build, config_from_dict, deep_merge, length,
-                     non_negative, positive, read_toml, to_dict)
+                     load_config, non_negative, positive, read_toml, to_dict)
 from .control.controller import R_DIR, R_FCMD, R_PC, R_RC, R_SIZE, R_TARE, R_TRACK
 from .geometry import euler_to_rot
 
@@ -66,7 +67,8 @@ class Initial:
 class Scenario:
     name: str = _f("unnamed", "", "scenario name")
     description: str = _f("", "", "what it shows")
-    duration_s: float = _f(30.0, "s", "flight time", positive)
+    duration_s: float = _f(30.0, "s", "flight time (at most an hour: the flight record is preallocated)",
+                           lambda v: None if 0 < v <= 3600 else "must be in (0, 3600]")
     contact_wall: int = _f(0, "", "index of the wall whose normal force is 'the contact force'")
     initial: Initial = field(default_factory=Initial)
     walls: list = field(default_factory=list)
@@ -142,6 +144,28 @@ def load_scenario(name_or_path: str, sets: list[str] = ()) -> Scenario:
         else:
             apply_set(data, ".".join(parts) + "=" + val)
     return _build_scenario(data)
+
+
+def load_flight(config_path, sets, scenario: str):
+    """(Config, Scenario) of a flight: the config file, the ``--set``
+    overrides (``scenario.*`` keys address the scenario) and the scenario.
+    A config override always wins over the scenario's own ``[config]`` table
+    (it is written into that table too), so no ``--set`` is silently lost."""
+    sets = list(sets or ())
+    for s in sets:
+        if "=" not in s:
+            raise ConfigError(f"--set {s!r}: expected KEY=VALUE")
+    cfg_sets = [s for s in sets if not s.strip().startswith("scenario.")]
+    sc_sets = [s for s in sets if s.strip().startswith("scenario.")]
+    cfg = load_config(config_path, cfg_sets)
+    sc = load_scenario(scenario, sc_sets)
+    if cfg_sets and sc.config:
+        table = copy.deepcopy(sc.config)
+        for s in cfg_sets:
+            apply_set(table, s)
+        sc = dataclasses.replace(sc, config=table)
+    effective_config(cfg, sc)          # the merged table is validated now, before anything flies
+    return cfg, sc
 
 
 def effective_config(cfg, sc: Scenario):

@@ -12,14 +12,15 @@ import math
 import sys
 import time
 
+from .argtypes import positive_float
 from .mavlink.links import LinkError, parse_url
 
 
 def add_status_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    p.add_argument("--connect", default="udpin://0.0.0.0:14540", metavar="URL",
+    p.add_argument("--connect", default="udpin://127.0.0.1:14540", metavar="URL",
                    help="udpin://HOST:PORT, udpout://HOST:PORT, serial:/dev/ttyACM0:921600")
-    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the autopilot")
-    p.add_argument("--window", type=float, default=1.0, help="seconds over which stream rates are measured")
+    p.add_argument("--timeout", type=positive_float, default=5.0, help="seconds to wait for the autopilot")
+    p.add_argument("--window", type=positive_float, default=1.0, help="seconds over which stream rates are measured")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the status as JSON")
     return p
 

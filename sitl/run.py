@@ -7,6 +7,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+from offboard.argtypes import writable_dir, writable_file
 from offboard.cli import add_config_args, load_inputs
 from offboard.config import Config, ConfigError
 from offboard.errors import CommandFailed
@@ -69,6 +70,11 @@ def sim_main(args) -> int:
         cfg = dataclasses.replace(cfg, log=dataclasses.replace(cfg.log, enabled=False))
     if args.no_telemetry:
         cfg = dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry, enabled=False))
+    # every output is checked before take-off, not after the flight
+    if cfg.log.enabled:
+        writable_dir(cfg.log.dir, "--log-dir" if args.log_dir is not None else "log.dir")
+    if args.json:
+        writable_file(args.json, "--json")
     key = None
     if args.signing_key:
         from offboard.mavlink.links import LinkError, load_signing_key

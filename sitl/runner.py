@@ -16,9 +16,9 @@ import logging
 import signal
 import sys
 
-from offboard.config import ConfigError, load_config
+from offboard.config import ConfigError
 from offboard.mavlink.links import LinkError, UdpTransport, load_signing_key, open_serial, parse_url
-from offboard.mission import load_scenario
+from offboard.mission import load_flight
 
 from .autopilot import Autopilot
 
@@ -52,12 +52,6 @@ def add_plant_arguments(p: argparse.ArgumentParser, config_args: bool = True) ->
 add_arguments = add_plant_arguments
 
 
-def split_sets(sets) -> tuple[list[str], list[str]]:
-    """``--set`` values: scenario.* ones for the scenario, the rest for the config."""
-    sc = [s for s in sets if s.strip().startswith("scenario.")]
-    return [s for s in sets if s not in sc], sc
-
-
 def _udp(listen_port: int, remote_port: int) -> UdpTransport:
     try:
         return UdpTransport((HOST, listen_port), (HOST, remote_port))
@@ -87,9 +81,8 @@ def plant_main(args: argparse.Namespace) -> int:
     """``hexa plant``: returns the exit code."""
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
-        cfg_sets, sc_sets = split_sets(getattr(args, "set", []) or [])
-        cfg = load_config(getattr(args, "config", None), cfg_sets)
-        sc = load_scenario(getattr(args, "scenario", None) or "paper-sim", sc_sets)
+        cfg, sc = load_flight(getattr(args, "config", None), getattr(args, "set", []) or [],
+                              getattr(args, "scenario", None) or "paper-sim")
         key = load_signing_key(args.signing_key) if getattr(args, "signing_key", None) else None
         ap = Autopilot(cfg, sc, lockstep=bool(getattr(args, "lockstep", False)), seed=getattr(args, "seed", None),
                        signing_key=key)

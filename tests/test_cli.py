@@ -64,3 +64,27 @@ def test_sim_inproc_writes_the_summary_contract_as_json(tmp_path):
 def test_no_tank_flag_disables_the_tank():
     r = hexa("sim", "--transport", "inproc", "--no-log", "--no-telemetry", "--no-tank", "--set", "scenario.duration_s=2")
     assert r.returncode == 0 and "tank       off" in r.stdout
+
+
+def test_set_wins_over_the_scenarios_own_config_table():
+    """paper-experiment's [config] sets sensor.enabled, controller.rate_hz and
+    tank.initial_J: an operator's --set of those keys is never silently lost."""
+    from offboard.mission import effective_config, load_flight
+    cfg, sc = load_flight(None, ["controller.rate_hz=250", "tank.initial_J=42", "sensor.enabled=false"],
+                          "paper-experiment")
+    assert sc.config["controller"]["rate_hz"] == 250       # the scenario's own value was 100
+    eff = effective_config(cfg, sc)
+    assert (eff.controller.rate_hz, eff.tank.initial_J, eff.sensor.enabled) == (250.0, 42.0, False)
+    _, plain = load_flight(None, [], "paper-experiment")
+    assert effective_config(cfg, plain).controller.rate_hz == 100.0
+
+
+def test_hexa_config_writes_toml_that_config_reads_back_unchanged(tmp_path):
+    r = hexa("config", "--set", "tank.eta1=0.7", "--set", "tracking.kp=0.123456789012345")
+    assert r.returncode == 0, r.stderr
+    f = tmp_path / "c.toml"
+    f.write_text(r.stdout)
+    back = hexa("config", "--config", str(f))
+    assert back.returncode == 0 and back.stdout == r.stdout
+    import tomllib
+    assert tomllib.loads(r.stdout)["tank"]["eta1"] == 0.7

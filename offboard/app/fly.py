@@ -10,9 +10,9 @@ import sys
 
 import numpy as np
 
-from offboard.config import ConfigError, load_config
+from offboard.config import ConfigError
 from offboard.mavlink.links import LinkError, load_signing_key, open_endpoint
-from offboard.mission import load_scenario
+from offboard.mission import load_flight
 
 from .mavlink_link import APP_COMPID, APP_SYSID, MavlinkAutopilotLink
 from .session import EXIT_CODES, AppResult, OffboardApp
@@ -53,14 +53,11 @@ def fly_main(args: argparse.Namespace) -> int:
         print("hexa fly: --scenario is required (a built-in name or a TOML file)", file=sys.stderr)
         return 2
     try:
-        sets = getattr(args, "set", []) or []
-        sc_sets = [s for s in sets if s.strip().startswith("scenario.")]
-        cfg = load_config(getattr(args, "config", None), [s for s in sets if s not in sc_sets])
+        cfg, sc = load_flight(getattr(args, "config", None), getattr(args, "set", []) or [], args.scenario)
         if getattr(args, "signing_key", None):
             key = load_signing_key(args.signing_key)
         else:
             key = load_signing_key(cfg.link.signing_key) if cfg.link.signing_key else None
-        sc = load_scenario(args.scenario, sc_sets)
     except (ConfigError, LinkError) as e:
         print(f"hexa fly: {e}", file=sys.stderr)
         return 2

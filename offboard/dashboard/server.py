@@ -24,6 +24,8 @@ import sys
 import threading
 import time
 from http import HTTPStatus
+
+from ..argtypes import port, zenoh_endpoint
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Optional, Sequence
 from urllib.parse import parse_qs, urlsplit
@@ -329,10 +331,10 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
         except OSError as e:
             print(f"hexa dashboard: cannot listen on {host}:{port}: {e.strerror or e}",
                   file=sys.stderr)
-            return 1
+            return 2
         except (TelemetryError, ValueError) as e:
             print(f"hexa dashboard: {e}", file=sys.stderr)
-            return 1
+            return 2
         if not quiet:
             print(f"hexa dashboard: {srv.url}  (telemetry from {', '.join(connect)};"
                   " Ctrl-C to stop)", flush=True)
@@ -352,9 +354,9 @@ def serve(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
 
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--host", default=DEFAULT_HOST, help=f"HTTP address (default {DEFAULT_HOST})")
-    p.add_argument("--port", type=int, default=DEFAULT_PORT,
+    p.add_argument("--port", type=port, default=DEFAULT_PORT,
                    help=f"HTTP port (default {DEFAULT_PORT}; 0 = any free port)")
-    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", type=zenoh_endpoint,
                    help=f"zenoh endpoint (repeatable; default {DEFAULT_ENDPOINT})")
     p.add_argument("--mode", choices=("peer", "client"), default="peer",
                    help="zenoh mode (default peer)")

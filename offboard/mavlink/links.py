@@ -76,6 +76,8 @@ def parse_url(url: str) -> LinkSpec:
         m = re.match(r"^(?P<dev>.+?):(?P<baud>\d+)$", dev)
         if m:
             dev, baud = m.group("dev"), int(m.group("baud"))
+        elif re.match(r"^/dev/[^:]+:.*$", dev):
+            raise LinkError(f"link URL {url!r}: bad baud rate {dev.rpartition(':')[2]!r} (expected a number, e.g. 921600)")
         if not dev:
             raise LinkError(f"link URL {url!r}: no serial device")
         if baud <= 0:

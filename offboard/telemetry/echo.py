@@ -9,6 +9,7 @@ import signal
 import sys
 from typing import Optional, Sequence
 
+from ..argtypes import non_negative_int, unreachable, zenoh_endpoint
 from .messages import to_dict
 from .zenoh_link import DEFAULT_ENDPOINT, Received, TelemetryError, TelemetrySubscriber, close_ignoring_sigint
 
@@ -16,10 +17,10 @@ from .zenoh_link import DEFAULT_ENDPOINT, Received, TelemetryError, TelemetrySub
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("key", nargs="?", default="hexa/**",
                    help="key expression (default hexa/**); a bare vehicle id means hexa/<id>/**")
-    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", type=zenoh_endpoint,
                    help=f"zenoh endpoint to connect to (repeatable; default {DEFAULT_ENDPOINT})")
     p.add_argument("--mode", choices=("peer", "client"), default="peer")
-    p.add_argument("--count", type=int, default=0, metavar="N",
+    p.add_argument("--count", type=non_negative_int, default=0, metavar="N",
                    help="exit after N samples (default: run until Ctrl-C)")
     p.add_argument("--json", action="store_true", help="one JSON object per line")
     return p
@@ -62,7 +63,13 @@ def echo_main(args: Optional[argparse.Namespace | Sequence[str]] = None) -> int:
     if "/" not in key and "*" not in key:
         key = f"hexa/{key}/**"
     connect = args.connect or [DEFAULT_ENDPOINT]
-    count = max(int(args.count or 0), 0)
+    if args.connect:
+        dead = unreachable(args.connect)
+        if len(dead) == len(args.connect):
+            print(f"hexa telemetry echo: nothing listens at {', '.join(dead)} (is the flight or a zenoh "
+                  "router running there?)", file=sys.stderr)
+            return 2
+    count = int(args.count or 0)
     # SIGTERM behaves like Ctrl-C so the session is always closed.
     old_term = None
     try:
@@ -81,7 +88,7 @@ def echo_main(args: Optional[argparse.Namespace | Sequence[str]] = None) -> int:
                 break
     except (TelemetryError, ValueError) as e:
         print(f"hexa telemetry echo: {e}", file=sys.stderr)
-        return 1
+        return 2
     except KeyboardInterrupt:
         pass
     except BrokenPipeError:           # e.g. piped into `head`

@@ -13,6 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from offboard.argtypes import writable_file
+from offboard.errors import ConfigError
+
 
 def bench_controller(n: int = 20000) -> dict:
     """One controller step (spring, damper, observer, tracking, tank and
@@ -85,6 +88,11 @@ def add_arguments(p) -> None:
 
 def bench_main(args) -> int:
     only = set(getattr(args, "only", None) or [])
+    unknown = sorted(only - set(GROUPS))
+    if unknown:
+        raise ConfigError(f"--only {', '.join(unknown)}: no such benchmark group ({', '.join(GROUPS)})")
+    if getattr(args, "json", None):
+        writable_file(args.json, "--json")
     results = {}
     for name, fn in GROUPS.items():
         if only and name not in only:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 
 
+from offboard.argtypes import non_negative_int, positive_int, writable_dir, writable_file
 from sitl.sweep.spec import GROUPS, builtin_specs, load_spec
 from sitl.sweep.cases import save_case
 from sitl.sweep.runner import SweepResult, run_sweep
@@ -17,19 +18,19 @@ from sitl.sweep.report import write_json
 def add_arguments(p) -> None:
     """The flags of `hexa sweep`."""
     p.add_argument("spec", metavar="SPEC", help=f"sweep spec TOML file or built-in name ({', '.join(builtin_specs())})")
-    p.add_argument("--samples", type=int, metavar="N", help="random environments (overrides the spec)")
-    p.add_argument("--seed", type=int, metavar="N", help="sampling seed (overrides the spec)")
+    p.add_argument("--samples", type=positive_int, metavar="N", help="random environments (overrides the spec)")
+    p.add_argument("--seed", type=non_negative_int, metavar="N", help="sampling seed (overrides the spec)")
     p.add_argument("--group", action="append", choices=list(GROUPS), metavar="GROUP",
                    help=f"fly only these groups ({', '.join(GROUPS)}); repeatable")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override for every run (config key or scenario.* key); repeatable")
-    p.add_argument("--workers", type=int, metavar="N", help="local worker processes (default: all cores)")
+    p.add_argument("--workers", type=positive_int, metavar="N", help="local worker processes (default: all cores)")
     p.add_argument("--dask", metavar="ADDRESS", help="run on a Dask distributed cluster, e.g. tcp://scheduler:8786")
     p.add_argument("--json", metavar="PATH", help="write every run (values, overrides, verdict, metrics) as JSON")
     p.add_argument("--plot", metavar="PATH", default="sweep.png", help="PNG of verdicts over the swept parameters (default: %(default)s)")
     p.add_argument("--no-plot", action="store_true", help="do not draw the plot")
     p.add_argument("--out", metavar="DIR", default="sweep-failures", help="folder for failing runs as scenario files (default: %(default)s)")
-    p.add_argument("--max-saved", type=int, default=200, metavar="N", help="save at most N failing runs (default: %(default)s)")
+    p.add_argument("--max-saved", type=non_negative_int, default=200, metavar="N", help="save at most N failing runs (default: %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--strict", action="store_true", help="exit 1 if any run with the tank fails its verdict")
 
@@ -46,6 +47,13 @@ def sweep_main(args) -> int:
     from sitl.sweep.report import format_table, plot_verdicts
     spec = load_spec(args.spec, samples=args.samples, seed=args.seed, extra_sets=args.set or (),
                      groups=args.group or None)
+    # every output is checked before the runs, not after them
+    if args.json:
+        writable_file(args.json, "--json")
+    if not args.no_plot and args.plot:
+        writable_file(args.plot, "--plot")
+    if args.max_saved:
+        writable_dir(args.out, "--out")
     res = run_sweep(spec, workers=args.workers, dask=args.dask, progress=not args.no_progress)
     saved = save_failures(res, args.out, args.max_saved)
     print(format_table(res))
