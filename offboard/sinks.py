@@ -9,10 +9,15 @@ from .config import Config
 from .mission import Scenario
 
 
-def make_sinks(cfg: Config, sc: Scenario, transport: str, realtime: bool):
-    """Flight log and telemetry sinks; each one failing to start is a warning,
-    never a reason not to fly."""
+def make_sinks(cfg: Config, sc: Scenario, transport: str, realtime: bool, quiet: bool = False):
+    """Flight log, telemetry and (on a terminal, unless ``quiet``) the
+    progress line; each one failing to start is a warning, never a reason
+    not to fly."""
     sinks, info = [], {}
+    from .progress import ProgressLine
+    line = ProgressLine.for_terminal(sc, quiet)
+    if line is not None:
+        sinks.append(line)
     if cfg.log.enabled:
         try:
             from flight_logs.recorder import ULogSink

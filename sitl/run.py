@@ -24,7 +24,7 @@ class FlightFailed(CommandFailed):
 
 def fly_simulation(cfg: Config, sc: Scenario, *, transport: str = "udp", realtime: bool = False,
                    quiet: bool = False, signing_key: bytes | None = None) -> dict:
-    sinks, info = make_sinks(cfg, sc, transport, realtime)
+    sinks, info = make_sinks(cfg, sc, transport, realtime, quiet)
     summary = None
     try:
         if transport == "inproc":
