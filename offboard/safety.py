@@ -87,6 +87,10 @@ class LossOfControl:
         self.Ts = Ts
         self._st = np.zeros(1)
 
+    def warm(self, x: np.ndarray) -> None:
+        """Compile (or load) the kernel now, not in the first control period."""
+        loss_of_control_step(np.asarray(x, float).copy(), 0.0, self.limits, np.zeros(1))
+
     def reset(self) -> None:
         self._st[:] = 0.0
 

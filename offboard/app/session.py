@@ -463,6 +463,7 @@ class OffboardApp:
         # load the compiled controller now, not in the first control period,
         # and keep what exists out of the garbage collector's full passes
         FlightComputer(self.cfg, self.sc).tick(0.0, x.copy())
+        self.loss_of_control.warm(x)
         gc.collect()
         gc.freeze()
         self._event(f"preflight ok: state {got:.0f} Hz, thrust margin {margin:.1f} x hover, "
