@@ -136,6 +136,8 @@ class OffboardApp:
         self._flight_wall1 = None
         self.latency = array("q")
         self.sink_errors = 0
+        self._event_sinks = [s for s in self.sinks if callable(getattr(s, "on_event", None))]
+        self._seen_status = None             # (mode, armed, landed) last reported by the autopilot
         self._prime_cmd = np.zeros(6)
 
     # ------------------------------------------------------------------
@@ -161,8 +163,16 @@ class OffboardApp:
                 "state_age_ms": (now - self._last_state_wall) * 1e3 if self._last_state_wall else float("nan")}
 
     def _event(self, text: str, level=logging.INFO) -> None:
+        """An event of the flight: the operator's log, the result, and every
+        sink that records events (the flight log, at the flight time)."""
         self.events.append((time.monotonic() - self._wall0, text))
         log.log(level, "%s", text)
+        t = self._t_now()
+        for s in self._event_sinks:
+            try:
+                s.on_event(t, level, text)
+            except Exception:  # noqa: BLE001 - a sink never stops the flight
+                self.sink_errors += 1
 
     def request_abort(self, reason: str = "aborted by the operator (SIGINT)") -> None:
         """First call: tracking off, hold backed away, land.  Second: land now."""
@@ -188,6 +198,15 @@ class OffboardApp:
     def _on_status(self) -> None:
         lk = self.link
         self._last_hb_wall = time.monotonic()
+        seen = (lk.mode_name, lk.armed, lk.landed)
+        if seen != self._seen_status:
+            old, self._seen_status = self._seen_status, seen
+            if old is None or old[0] != seen[0]:
+                self._event(f"autopilot mode {seen[0]}")
+            if old is not None and old[1] != seen[1]:
+                self._event("armed" if seen[1] else "disarmed")
+            if old is not None and old[2] != seen[2] and seen[2] is not None:
+                self._event("landed" if seen[2] else "in the air")
         if self.stage in ("flight", "exit") and self.commanding and not self._land_requested:
             if not lk.in_offboard or not lk.armed:
                 self._trip(f"the autopilot left OFFBOARD (now {lk.mode_name}, "
