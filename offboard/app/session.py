@@ -483,6 +483,13 @@ class OffboardApp:
         # and keep what exists out of the garbage collector's full passes
         FlightComputer(self.cfg, self.sc).tick(0.0, x.copy())
         self.loss_of_control.warm(x)
+        for snk in self.sinks:             # sinks with compiled kernels (the flight log) compile now too
+            warm = getattr(snk, "warm", None)
+            if callable(warm):
+                try:
+                    warm()
+                except Exception:  # noqa: BLE001 - a sink never stops the flight
+                    self.sink_errors += 1
         gc.collect()
         gc.freeze()
         self._event(f"preflight ok: state {got:.0f} Hz, thrust margin {margin:.1f} x hover, "

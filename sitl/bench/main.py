@@ -77,6 +77,7 @@ GROUPS = {
     "telemetry": "offboard.telemetry.bench",
     "link": "sitl.bench.link",
     "sweep": "sitl.bench.sweep",
+    "flights": "sitl.bench.flights",
 }
 
 
