@@ -198,7 +198,7 @@ def test_dashboard_main_reports_a_busy_http_port_in_one_line(capsys):
         s.bind(("127.0.0.1", 0))
         s.listen()
         code = main(["--port", str(s.getsockname()[1]), "--connect", endpoint()])
-    assert code == 1
+    assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("hexa dashboard: cannot listen on 127.0.0.1:")
 

@@ -508,18 +508,24 @@ def test_echo_prints_one_json_line_per_sample_and_stops_after_count():
 
 
 def test_echo_exits_cleanly_with_code_0_on_ctrl_c():
-    child = subprocess.Popen([sys.executable, "-m", "offboard.telemetry.echo",
-                              "--connect", endpoint()],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                             env=child_env(), cwd=REPO)
-    time.sleep(1.5)                 # importing + opening the session
-    out, err = ctrl_c(child)
+    import zenoh
+    from offboard.telemetry.zenoh_link import make_config
+    ep = endpoint()
+    peer = zenoh.open(make_config("peer", [ep], [], False))   # a vehicle's telemetry listens there
+    try:
+        child = subprocess.Popen([sys.executable, "-m", "offboard.telemetry.echo", "--connect", ep],
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                 env=child_env(), cwd=REPO)
+        time.sleep(1.5)                 # importing + opening the session
+        out, err = ctrl_c(child)
+    finally:
+        peer.close()
     assert child.returncode == 0
     assert "Traceback" not in err
 
 
 def test_echo_human_format_and_bad_key_is_a_one_line_error(capsys):
-    assert echo_main(["hexa/**/bad$$key", "--connect", endpoint()]) == 1
+    assert echo_main(["hexa/**/bad$$key", "--connect", endpoint()]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("hexa telemetry echo: invalid key expression")
     from offboard.telemetry.echo import format_line

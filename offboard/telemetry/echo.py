@@ -11,7 +11,8 @@ from typing import Optional, Sequence
 
 from ..argtypes import non_negative_int, unreachable, zenoh_endpoint
 from .messages import to_dict
-from .zenoh_link import DEFAULT_ENDPOINT, Received, TelemetryError, TelemetrySubscriber, close_ignoring_sigint
+from .zenoh_link import (DEFAULT_ENDPOINT, Received, TelemetryError, TelemetrySubscriber, close_ignoring_sigint,
+                         valid_key)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -63,6 +64,11 @@ def echo_main(args: Optional[argparse.Namespace | Sequence[str]] = None) -> int:
     if "/" not in key and "*" not in key:
         key = f"hexa/{key}/**"
     connect = args.connect or [DEFAULT_ENDPOINT]
+    try:
+        valid_key(key)
+    except ValueError as e:
+        print(f"hexa telemetry echo: {e}", file=sys.stderr)
+        return 2
     if args.connect:
         dead = unreachable(args.connect)
         if len(dead) == len(args.connect):

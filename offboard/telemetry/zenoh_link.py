@@ -392,6 +392,14 @@ class Received:
         return key_for(self.vehicle_id, self.topic)
 
 
+def valid_key(key: str) -> str:
+    """The key expression, canonical; ValueError naming it if zenoh rejects it."""
+    try:
+        return str(zenoh.KeyExpr(key))
+    except Exception as e:
+        raise ValueError(f"invalid key expression {key!r}: {_short(e)}") from None
+
+
 class TelemetrySubscriber:
     """Receives and decodes telemetry matching ``key`` (default ``hexa/**``).
 
@@ -415,10 +423,7 @@ class TelemetrySubscriber:
         elif overrides:
             settings = dataclasses.replace(settings, **overrides)
         self.settings = settings
-        try:
-            self.key = str(zenoh.KeyExpr(key))
-        except Exception as e:
-            raise ValueError(f"invalid key expression {key!r}: {_short(e)}") from None
+        self.key = valid_key(key)
         self.received = 0
         self.bad_packets = 0
         self.unknown = 0
