@@ -1,0 +1,18 @@
+# PX4 message definition, copied unchanged (below this header) from PX4/px4_msgs commit b088bd069cd7
+# = PX4/PX4-Autopilot 8765275b5d1a (main, 2026-03-18). BSD-3-Clause, Copyright PX4 Development Team: see LICENSE.
+# Motor control message
+#
+# Normalised thrust setpoint for up to 12 motors.
+# Published by the vehicle's allocation and consumed by the ESC protocol drivers e.g. PWM, DSHOT, UAVCAN.
+
+uint32 MESSAGE_VERSION = 0
+
+uint64 timestamp # [us] Time since system start
+uint64 timestamp_sample # [us] Sampling timestamp of the data this control response is based on
+
+uint16 reversible_flags # [-] Bitset indicating which motors are configured to be reversible
+
+uint8 ACTUATOR_FUNCTION_MOTOR1 = 101 # output_functions.yaml Motor.start
+
+uint8 NUM_CONTROLS = 12 # output_functions.yaml Motor.count
+float32[12] control # [@range -1, 1] Normalized thrust. Where 1 means maximum positive thrust, -1 maximum negative (if not supported by the output, <0 maps to NaN). NaN maps to disarmed (stop the motors)
