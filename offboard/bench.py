@@ -72,6 +72,7 @@ GROUPS = {
     "recorder": "flight_logs.bench_recorder",
     "telemetry": "offboard.telemetry.bench",
     "link": "offboard.bench_link",
+    "px4_zenoh": "offboard.px4_zenoh.bench",
     "sweep": "offboard.bench_sweep",
 }
 
