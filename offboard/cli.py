@@ -117,7 +117,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sim", help="fly a scenario against the built-in plant (the main job)")
     _add_config_args(p)
-    p.add_argument("--transport", choices=["inproc", "udp", "serial"], default="udp",
+    p.add_argument("--transport", choices=["inproc", "udp", "serial", "zenoh"], default="udp",
                    help="how the app reaches the plant (default: %(default)s, real MAVLink on loopback)")
     p.add_argument("--realtime", action="store_true", help="run on the wall clock (default: lockstep, as fast as the CPU allows)")
     p.add_argument("--no-tank", action="store_true", help="disable the energy tank (the paper's Fig. 4a)")

@@ -194,6 +194,16 @@ class LinkConfig:
 
 
 @dataclass(frozen=True)
+class Px4ZenohConfig:
+    """PX4 v1.17+ over its zenoh bridge (offboard/px4_zenoh/README.md)."""
+    domain_id: int = _f(0, "", "ZENOH_DOMAIN_ID of the PX4 (key prefix <domain>/fmu/...)", lambda v: None if 0 <= v <= 232 else "must be in 0..232")
+    mode: str = _f("client", "", "zenoh mode of the app: client (to a router or the plant) or peer", one_of("peer", "client"))
+    offboard_mode_rate_hz: float = _f(10.0, "Hz", "offboard_control_mode rate, in state time (PX4 needs >= 2 Hz)", lambda v: None if v >= 2 else "must be >= 2 (PX4's offboard rule)")
+    listen: list = _fl(["tcp/127.0.0.1:7447"], "", "endpoints the plant listens on (hexa plant --bridge zenoh)")
+    connect_timeout_s: float = _f(10.0, "s", "how long the app waits for the vehicle's first vehicle_status", positive)
+
+
+@dataclass(frozen=True)
 class Config:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
@@ -204,6 +214,7 @@ class Config:
     link: LinkConfig = field(default_factory=LinkConfig)
     log: LogConfig = field(default_factory=LogConfig)
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+    px4_zenoh: Px4ZenohConfig = field(default_factory=Px4ZenohConfig)
 
 
 # ---------------------------------------------------------------------------

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import socket
 import time
 import tty
 
@@ -35,7 +36,7 @@ from .mavlink.links import FdTransport, MavlinkEndpoint, UdpTransport, load_sign
 from .mission import Scenario
 from .sim import SimResult, effective_config, run_inproc, series_from_record
 
-TRANSPORTS = ("udp", "serial", "inproc")
+TRANSPORTS = ("udp", "serial", "zenoh", "inproc")
 
 
 class SimLinkError(RuntimeError):
@@ -70,15 +71,31 @@ async def fly_linked(cfg: Config, sc: Scenario, transport: str = "udp", realtime
         t_app = open_serial(path, 921600)
         closers.append(lambda: os.close(slave))
         name = f"serial:{path}:921600"
+    elif transport != "zenoh":
+        raise ValueError(f"transport {transport!r}: expected udp, serial or zenoh")
+    if transport == "zenoh":
+        # PX4's zenoh bridge and the app.  Real time: two sessions over TCP on
+        # loopback.  Lockstep: one session routed in memory, polled on this
+        # loop -- the same keys, CDR payloads, attachments and tokens, without
+        # the GIL hand-offs of zenoh's socket threads (5-9x real time over TCP
+        # in one process, where the same flight over UDP makes 14x)
+        from sitl.zenoh_bridge import add_zenoh_bridge
+        from .px4_zenoh.link import open_zenoh_endpoint
+        port = _free_tcp_port()
+        eff = effective_config(cfg, sc)
+        ap_ep = add_zenoh_bridge(ap, listen=[f"tcp/127.0.0.1:{port}"], domain=eff.px4_zenoh.domain_id,
+                                 poll=not realtime)
+        closers.append(ap_ep.close)
+        ep = open_zenoh_endpoint(f"zenoh/tcp/127.0.0.1:{port}", eff, app_ids=(APP_SYSID, APP_COMPID),
+                                 share=None if realtime else ap_ep.node)
     else:
-        raise ValueError(f"transport {transport!r}: expected udp or serial")
-    if wrap_plant_transport is not None:
-        t_plant = wrap_plant_transport(t_plant)
-    if wrap_app_transport is not None:
-        t_app = wrap_app_transport(t_app)
-    ap.add_link(t_plant, "onboard", name="plant")
-    key = signing_key if app_signing_key is ... else app_signing_key
-    ep = MavlinkEndpoint(t_app, APP_SYSID, APP_COMPID, signing_key=key, name=name)
+        if wrap_plant_transport is not None:
+            t_plant = wrap_plant_transport(t_plant)
+        if wrap_app_transport is not None:
+            t_app = wrap_app_transport(t_app)
+        ap.add_link(t_plant, "onboard", name="plant")
+        key = signing_key if app_signing_key is ... else app_signing_key
+        ep = MavlinkEndpoint(t_app, APP_SYSID, APP_COMPID, signing_key=key, name=name)
     for s in sinks:     # the flight log's raw-link recording (log.tlog), if on
         if getattr(s, "tlog", None) is not None:
             ep.tap = s.tlog.write
@@ -107,6 +124,12 @@ async def fly_linked(cfg: Config, sc: Scenario, transport: str = "udp", realtime
         for c in closers:
             c()
     return res, ap, app
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def run_sim(cfg: Config, scenario: Scenario, transport: str = "udp", realtime: bool = False, *,

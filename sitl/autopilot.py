@@ -198,11 +198,16 @@ class Autopilot:
     def add_link(self, transport: Transport, kind: str = "onboard", name: str | None = None) -> MavlinkEndpoint:
         """Serve MAVLink on ``transport`` ("onboard": the offboard API link at
         high rate, "gcs": a ground station's)."""
-        ls = _LinkState(None, kind)
-        ep = MavlinkEndpoint(transport, SYSID, COMPID, signing_key=self.signing_key,
-                             on_message=lambda m, ls=ls: self._on_message(ls, m), name=name,
+        ep = MavlinkEndpoint(transport, SYSID, COMPID, signing_key=self.signing_key, name=name,
                              link_id=len(self.links))
-        ls.ep = ep
+        return self.add_endpoint(ep, kind)
+
+    def add_endpoint(self, ep, kind: str = "onboard"):
+        """Serve an endpoint that speaks in MAVLink messages (``send``,
+        ``on_message``, ``counters``, ``warn``, ``attach``, ``close``): a
+        MavlinkEndpoint, or a bridge that translates (``sitl.zenoh_bridge``)."""
+        ls = _LinkState(ep, kind)
+        ep.on_message = lambda m, ls=ls: self._on_message(ls, m)
         for msgid, hz in _STREAMS[kind].items():
             ls.interval_us[msgid] = self.Ts * 1e6 if hz is None else 1e6 / hz
         ls.interval_us[mav.MAVLINK_MSG_ID_HEARTBEAT] = 1e6
@@ -514,7 +519,10 @@ class Autopilot:
             self._cmd[:] = ctl[:6]
             if tu:
                 self._cmd_time_us = tu
-            self._note_setpoint(kind)
+            if getattr(m, "keeps_offboard_alive", True):   # over zenoh only offboard_control_mode does (PX4)
+                self._note_setpoint(kind)
+            else:
+                self._sp_kind = kind
             if (self.lockstep and self.running and tu == self._last_state_us and self._actuator_driven()):
                 self._answered = True
                 self._last_answered_wall = time.monotonic()
@@ -555,6 +563,11 @@ class Autopilot:
         self._sp_last_us = now
         if kind != self._sp_kind:
             self._sp_kind = kind
+
+    def offboard_control_mode(self, kind: int = SP_ACTUATOR) -> None:
+        """PX4's offboard_control_mode heartbeat (zenoh bridge): the setpoint
+        stream is alive, of this kind."""
+        self._note_setpoint(kind)
 
     def offboard_ready(self) -> bool:
         now = self.now_us()
