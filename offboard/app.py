@@ -482,7 +482,8 @@ class OffboardApp:
                 raise Refused("aborted by the operator before connecting")
             left = t_end - time.monotonic()
             if left <= 0:
-                raise Refused(f"no autopilot heartbeat on {self.ep.name} within {self.heartbeat_timeout_s:.0f} s")
+                raise Refused(getattr(self.ep, "version_mismatch", "") or
+                              f"no autopilot heartbeat on {self.ep.name} within {self.heartbeat_timeout_s:.0f} s")
             self._hb_seen.clear()
             try:
                 await asyncio.wait_for(self._hb_seen.wait(), min(left, 0.5))
@@ -509,6 +510,10 @@ class OffboardApp:
         await asyncio.sleep(0.5)
         arr, self._arrivals = self._arrivals, None
         got = 1.0 / float(np.median(np.diff(arr))) if len(arr) > 5 else 0.0
+        check = getattr(self.ep, "preflight_problem", None)     # a zenoh link: PX4's message versions
+        problem = (await check()) if check is not None else ""
+        if problem:
+            raise Refused(problem)
         if not self.have_state:
             raise Refused("no ODOMETRY from the autopilot: the estimator is not running (or not streamed)")
         if got < 0.7 * rate:
@@ -639,7 +644,8 @@ def add_fly_arguments(p: argparse.ArgumentParser, config_args: bool = True) -> a
     """``hexa fly``'s flags; ``config_args=False`` leaves out --scenario,
     --config and --set (for a CLI that declares them itself)."""
     p.add_argument("--connect", required=True, metavar="URL",
-                   help="serial:/dev/ttyACM0:921600, udpin://0.0.0.0:14540, udpout://HOST:PORT")
+                   help="serial:/dev/ttyACM0:921600, udpin://0.0.0.0:14540, udpout://HOST:PORT (MAVLink, PX4 <= 1.13) "
+                        "or zenoh/tcp/HOST:7447 (PX4's zenoh bridge, PX4 >= 1.17)")
     if config_args:
         p.add_argument("--scenario", required=True, help="built-in scenario name or TOML file")
         p.add_argument("--config", default=None, help="config TOML on top of the embedded defaults")
@@ -691,7 +697,15 @@ def fly_main(args: argparse.Namespace) -> int:
         confirm = _ask_on_terminal(f"About to take over and ARM the vehicle on {args.connect} to fly "
                                    f"'{sc.name}' ({sc.duration_s:.0f} s). Area clear? [y/N] ")
     try:
-        ep = open_endpoint(args.connect, APP_SYSID, APP_COMPID, signing_key=key)
+        if args.connect.strip().startswith("zenoh"):
+            from .px4_zenoh.link import open_zenoh_endpoint
+            from .px4_zenoh.node import ZenohLinkError
+            try:
+                ep = open_zenoh_endpoint(args.connect, cfg, app_ids=(APP_SYSID, APP_COMPID))
+            except ZenohLinkError as e:
+                raise LinkError(str(e)) from None
+        else:
+            ep = open_endpoint(args.connect, APP_SYSID, APP_COMPID, signing_key=key)
     except LinkError as e:
         print(f"hexa fly: {e}", file=sys.stderr)
         return 2

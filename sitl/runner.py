@@ -46,6 +46,9 @@ def add_plant_arguments(p: argparse.ArgumentParser, config_args: bool = True) ->
     p.add_argument("--gcs-listen-port", type=int, default=18570, help="UDP port the plant listens on for the GCS")
     p.add_argument("--serial", default=None, metavar="DEVICE[:BAUD]",
                    help="serve the offboard link on a serial device instead of UDP")
+    p.add_argument("--bridge", choices=["mavlink", "zenoh"], default="mavlink",
+                   help="offboard link: MAVLink (PX4 <= 1.13) or PX4's zenoh bridge (PX4 >= 1.17), listening on "
+                        "px4_zenoh.listen (default tcp/127.0.0.1:7447); the GCS link stays MAVLink")
     return p
 
 
@@ -93,7 +96,16 @@ def plant_main(args: argparse.Namespace) -> int:
         key = load_signing_key(args.signing_key) if getattr(args, "signing_key", None) else None
         ap = Autopilot(cfg, sc, lockstep=bool(getattr(args, "lockstep", False)), seed=getattr(args, "seed", None),
                        signing_key=key)
-        if getattr(args, "serial", None):
+        if getattr(args, "bridge", "mavlink") == "zenoh":
+            from offboard.px4_zenoh.node import ZenohLinkError
+            from .zenoh_bridge import add_zenoh_bridge
+            try:
+                zb = add_zenoh_bridge(ap, listen=cfg.px4_zenoh.listen, domain=cfg.px4_zenoh.domain_id)
+            except ZenohLinkError as e:
+                raise LinkError(str(e)) from None
+            where = f"PX4 zenoh bridge, domain {cfg.px4_zenoh.domain_id}, listening on {', '.join(cfg.px4_zenoh.listen)}"
+            del zb
+        elif getattr(args, "serial", None):
             spec = parse_url("serial:" + args.serial)
             ap.add_link(open_serial(spec.device, spec.baud), "onboard", name=str(spec))
             where = str(spec)

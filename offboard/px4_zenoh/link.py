@@ -30,6 +30,7 @@ PX4 message version: it is refused, counted (``rx_version_mismatch``) and
 """
 from __future__ import annotations
 
+import asyncio
 import logging
 import time
 from dataclasses import dataclass
@@ -39,7 +40,7 @@ from pymavlink.dialects.v20 import common as mav
 from ..mavlink.codec import px4_custom_mode
 from ..mavlink.links import LinkCounters, _RateLimitedLog
 from . import convert as cv
-from .messages import TOPICS, DecodeError, VersionMismatch, check_peer_hash, parse_key
+from .messages import TOPICS, DecodeError, VersionMismatch, check_peer_hash, parse_entity_token, parse_key
 from .node import ZenohLinkError, ZenohNode
 
 log = logging.getLogger("hexa.px4_zenoh")
@@ -228,6 +229,41 @@ class ZenohEndpoint(_Translator):
                 ls = mav.MAV_LANDED_STATE_IN_AIR
             self._deliver(MavView(mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, "EXTENDED_SYS_STATE", src,
                                   vtol_state=mav.MAV_VTOL_STATE_UNDEFINED, landed_state=ls))
+
+    # -- before arming -------------------------------------------------------------
+    def graph_problems(self, keys) -> tuple[list[str], bool]:
+        """Mismatch lines for the vehicle's rmw_zenoh tokens among ``keys``
+        (liveliness keys), and whether the vehicle subscribes to actuator_motors."""
+        problems, motors_seen = [], False
+        for k in keys:
+            e = parse_entity_token(k)
+            if e is None or k.split("/")[8] == f"px4_{self.node.guid}":      # our own tokens
+                continue
+            topic = e.topic_path.rsplit("/", 1)[-1]
+            ours = APP_PUBLISHES if e.kind == "MS" else APP_SUBSCRIBES
+            if topic not in ours or e.topic_path != TOPICS[topic].path:
+                continue
+            motors_seen |= topic == "actuator_motors" and e.kind == "MS"
+            try:
+                check_peer_hash(self.reg, topic, e.type_hash)
+            except VersionMismatch as err:
+                problems.append(str(err))
+        return problems, motors_seen
+
+    async def preflight_problem(self) -> str:
+        """One line if the vehicle speaks another PX4 message version ('' if not)."""
+        if self.version_mismatch:
+            return self.version_mismatch
+        keys = await asyncio.get_running_loop().run_in_executor(None, self.node.graph, 1.0)
+        problems, motors_seen = self.graph_problems(keys)
+        if problems:
+            self.version_mismatch = problems[0]
+            return problems[0]
+        if not motors_seen:
+            log.warning("%s: no rmw_zenoh token of a PX4 subscriber to /fmu/in/actuator_motors: the message "
+                        "versions of what we send cannot be checked (PX4 built without CONFIG_ZENOH_RMW_LIVELINESS, "
+                        "or actuator_motors not in its zenoh subscriber list)", self.name)
+        return ""
 
     # -- out ----------------------------------------------------------------------
     def send(self, msg) -> bool:
