@@ -7,7 +7,9 @@ from pymavlink.dialects.v20 import common as mav
 
 from offboard.mavlink.codec import PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, px4_custom_mode
 from offboard.px4_zenoh import convert as cv
-from offboard.px4_zenoh.link import ZenohEndpoint, parse_zenoh_url
+from offboard.app.link import CMD_ARM, CMD_LAND, CMD_OFFBOARD, CMD_STATE_RATE, LANDED_IN_AIR, LANDED_ON_GROUND, \
+    RESULT_UNSUPPORTED
+from offboard.px4_zenoh.link import ZenohAutopilotLink, parse_zenoh_url
 from offboard.px4_zenoh.messages import OBSERVED_HASHES, entity_token, registry
 from offboard.px4_zenoh.node import ZenohLinkError, ZenohNode
 
@@ -25,100 +27,118 @@ def _other_hash_key(topic):
     return REG.key(topic).rsplit("/", 1)[0] + "/RIHS01_" + "ab" * 32
 
 
-def test_the_app_endpoint_hands_px4_topics_to_the_app_as_mavlink_messages(node):
-    ep = ZenohEndpoint(node)
-    got = []
-    ep.on_message = got.append
+def _link(node, **kw):
+    link = ZenohAutopilotLink(node, **kw)
+    got = {"states": [], "acks": [], "status": 0, "events": []}
+    link.on_state = lambda tu, x, t_in: got["states"].append((tu, x.copy()))
+    link.on_ack = lambda cmd, res: got["acks"].append((cmd, res))
+    link.on_status = lambda: got.__setitem__("status", got["status"] + 1)
+    link.on_event = got["events"].append
+    return link, got
+
+
+def test_the_app_link_turns_px4_topics_into_what_the_session_reads(node):
+    link, got = _link(node)
     st = REG.new("VehicleStatus", nav_state=cv.NAV_OFFBOARD, arming_state=cv.ARMING_STATE_ARMED, system_id=1,
                  component_id=1)
-    ep._on_sample("vehicle_status", REG.key("vehicle_status"), REG.encode_like_px4("VehicleStatus", st), None, 1)
-    hb = got[-1]
-    assert hb.get_msgId() == mav.MAVLINK_MSG_ID_HEARTBEAT and hb.autopilot == mav.MAV_AUTOPILOT_PX4
-    assert hb.custom_mode == px4_custom_mode(PX4_MAIN_OFFBOARD) and hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
-    od = REG.new("VehicleOdometry", timestamp=99, timestamp_sample=42, pose_frame=1, velocity_frame=3,
-                 position=np.float32([1, 2, 3]), q=np.float32([1, 0, 0, 0]), velocity=np.float32([4, 5, 6]),
+    link._on_sample("vehicle_status", REG.key("vehicle_status"), REG.encode_like_px4("VehicleStatus", st), None, 1)
+    assert link.found and link.armed and link.in_offboard and link.mode_name == "OFFBOARD" and got["status"] == 1
+    assert "found" in got["events"][0]
+    q = np.float32([np.cos(0.1), 0, 0, np.sin(0.1)])
+    od = REG.new("VehicleOdometry", timestamp=99, timestamp_sample=42, pose_frame=1, velocity_frame=1,
+                 position=np.float32([1, 2, 3]), q=q, velocity=np.float32([4, 5, 6]),
                  angular_velocity=np.float32([7, 8, 9]))
-    ep._on_sample("vehicle_odometry", REG.key("vehicle_odometry"), REG.encode_like_px4("VehicleOdometry", od), None, 2)
-    o = got[-1]
-    assert o.get_msgId() == mav.MAVLINK_MSG_ID_ODOMETRY and o.time_usec == 42          # timestamp_sample
-    assert (o.x, o.y, o.z, o.vx, o.yawspeed) == (1.0, 2.0, 3.0, 4.0, 9.0) and o.child_frame_id == mav.MAV_FRAME_BODY_FRD
-    ack = REG.new("VehicleCommandAck", command=400, result=0, target_system=1, target_component=191)
-    ep._on_sample("vehicle_command_ack", REG.key("vehicle_command_ack"), REG.encode("VehicleCommandAck", ack), None, 3)
-    assert (got[-1].command, got[-1].result, got[-1].target_component) == (400, 0, 191)
+    link._on_sample("vehicle_odometry", REG.key("vehicle_odometry"), REG.encode_like_px4("VehicleOdometry", od), None, 2)
+    tu, x = got["states"][-1]
+    assert tu == 42                                                     # timestamp_sample, not timestamp
+    assert np.array_equal(x, np.r_[[1, 2, 3], q, [4, 5, 6], [7, 8, 9]].astype(np.float32).astype(float))
     st.nav_state = cv.nav_state_of(PX4_MAIN_AUTO, PX4_AUTO_LAND)
-    ep._on_sample("vehicle_status", REG.key("vehicle_status"), REG.encode("VehicleStatus", st), None, 4)
+    st.arming_state = cv.ARMING_STATE_DISARMED
+    link._on_sample("vehicle_status", REG.key("vehicle_status"), REG.encode("VehicleStatus", st), None, 4)
+    assert not link.armed and not link.in_offboard and link.mode_name == "AUTO_LAND"
     ld = REG.new("VehicleLandDetected", landed=False)
-    ep._on_sample("vehicle_land_detected", REG.key("vehicle_land_detected"), REG.encode("VehicleLandDetected", ld), None, 5)
-    assert got[-1].landed_state == mav.MAV_LANDED_STATE_LANDING
+    link._on_sample("vehicle_land_detected", REG.key("vehicle_land_detected"), REG.encode("VehicleLandDetected", ld), None, 5)
+    assert link.landed is LANDED_IN_AIR
     ld.landed = True
-    ep._on_sample("vehicle_land_detected", REG.key("vehicle_land_detected"), REG.encode("VehicleLandDetected", ld), None, 6)
-    assert got[-1].landed_state == mav.MAV_LANDED_STATE_ON_GROUND
-    assert ep.counters.rx_packets == 6 and ep.counters.bad_total() == 0
+    link._on_sample("vehicle_land_detected", REG.key("vehicle_land_detected"), REG.encode("VehicleLandDetected", ld), None, 6)
+    assert link.landed is LANDED_ON_GROUND
+    assert link.counters.rx_packets == 5 and link.counters.bad_total() == 0
 
 
-def test_garbage_foreign_frames_and_other_versions_never_reach_the_app(node):
-    ep = ZenohEndpoint(node)
-    got = []
-    ep.on_message = got.append
-    good = REG.encode("VehicleOdometry", REG.new("VehicleOdometry", pose_frame=1, velocity_frame=1,
-                                                   q=np.float32([1, 0, 0, 0])))
+def test_garbage_bad_states_foreign_frames_and_other_versions_never_reach_the_session(node):
+    link, got = _link(node)
+    q1 = np.float32([1, 0, 0, 0])
+    good = REG.encode("VehicleOdometry", REG.new("VehicleOdometry", pose_frame=1, velocity_frame=1, q=q1))
     k = REG.key("vehicle_odometry")
     for bad in (b"", good[:30], b"\x00\x03\x00\x00" + good[4:]):
-        ep._on_sample("vehicle_odometry", k, bad, None, 1)
-    assert ep.counters.rx_bad_packets == 3
-    frd = REG.encode("VehicleOdometry", REG.new("VehicleOdometry", pose_frame=2, velocity_frame=1))
-    ep._on_sample("vehicle_odometry", k, frd, None, 1)
-    assert ep.counters.rx_invalid == 1
-    ep._on_sample("vehicle_odometry", _other_hash_key("vehicle_odometry"), good, None, 1)
-    assert ep.counters.rx_version_mismatch == 1
-    assert "vehicle_odometry" in ep.version_mismatch and "RIHS01_abab" in ep.version_mismatch
-    assert OBSERVED_HASHES["VehicleOdometry"] in ep.version_mismatch
-    assert got == []
-    ep._on_sample("vehicle_odometry", k, good, None, 1)
-    assert len(got) == 1
+        link._on_sample("vehicle_odometry", k, bad, None, 1)
+    assert link.counters.rx_bad_packets == 3
+    for fields in ({"pose_frame": 2, "velocity_frame": 1, "q": q1},
+                   {"pose_frame": 1, "velocity_frame": 1, "q": np.float32([0.9, 0, 0, 0])},
+                   {"pose_frame": 1, "velocity_frame": 1, "q": q1, "position": np.float32([0, np.nan, 0])}):
+        link._on_sample("vehicle_odometry", k, REG.encode("VehicleOdometry", REG.new("VehicleOdometry", **fields)), None, 1)
+    assert link.counters.rx_invalid == 3
+    link._on_sample("vehicle_odometry", _other_hash_key("vehicle_odometry"), good, None, 1)
+    assert link.counters.rx_version_mismatch == 1
+    assert "vehicle_odometry" in link.version_mismatch and "RIHS01_abab" in link.version_mismatch
+    assert OBSERVED_HASHES["VehicleOdometry"] in link.version_mismatch
+    ack = REG.new("VehicleCommandAck", command=400, result=0, target_system=1, target_component=42)
+    link._pending[400] = "arm"
+    link._on_sample("vehicle_command_ack", REG.key("vehicle_command_ack"), REG.encode("VehicleCommandAck", ack), None, 1)
+    assert link.counters.rx_wrong_target == 1 and got["acks"] == []
+    assert got["states"] == []
+    link._on_sample("vehicle_odometry", k, good, None, 1)
+    assert len(got["states"]) == 1
+
+
+def _capture(link):
+    sent = []
+    link._publish = lambda pub, typ, msg, trailing_like_px4=False: sent.append((typ, REG.decode(typ, REG.encode(typ, msg)))) or True
+    return sent
 
 
 def test_rotor_commands_go_out_as_actuator_motors_with_the_state_time_and_nan_beyond_six(node):
-    ep = ZenohEndpoint(node, offboard_mode_rate_hz=10.0)
-    sent = []
-    ep._publish = lambda pub, typ, msg, trailing_like_px4=False: sent.append((typ, REG.decode(typ, REG.encode(typ, msg)))) or True
-    act = mav.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.0, 0.0])
+    link, _ = _link(node, offboard_mode_rate_hz=10.0)
+    sent = _capture(link)
+    cmd = np.array([0.1, 0.2, 0.3, 0.4, 0.5, 0.6])
     for k in range(60):                                   # 60 states at 250 Hz = 0.24 s
-        act.time_usec = 1_000_000 + 4000 * k
-        ep.send(act)
+        link.send_rotors(1_000_000 + 4000 * k, cmd)
     motors = [m for t, m in sent if t == "ActuatorMotors"]
     ocm = [m for t, m in sent if t == "OffboardControlMode"]
     assert len(motors) == 60 and motors[-1].timestamp_sample == 1_000_000 + 4000 * 59
-    assert np.array_equal(motors[0].control[:6], np.float32([0.1, 0.2, 0.3, 0.4, 0.5, 0.6]))
-    assert np.all(np.isnan(motors[0].control[6:]))
+    assert np.array_equal(motors[0].control[:6], np.float32(cmd)) and np.all(np.isnan(motors[0].control[6:]))
     # offboard_control_mode (direct actuator) every 100 ms of state time: states 0, 25, 50
     assert len(ocm) == 3 and all(m.direct_actuator and not m.position for m in ocm)
+    assert [t for t, _ in sent[:2]] == ["OffboardControlMode", "ActuatorMotors"]
 
 
-def test_commands_go_out_as_vehicle_command_and_the_rate_request_is_answered_locally(node):
+def test_vehicle_commands_follow_px4s_numbering_and_acks_reach_the_waiting_command(node):
     import asyncio
-    ep = ZenohEndpoint(node, app_ids=(1, 191))
-    sent, got = [], []
-    ep._publish = lambda pub, typ, msg, trailing_like_px4=False: sent.append(REG.decode(typ, REG.encode(typ, msg))) or True
-    ep.on_message = got.append
+    link, got = _link(node, app_ids=(1, 191))
+    sent = _capture(link)
 
     async def go():
-        ep.attach(asyncio.get_running_loop())
-        ep.send(mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_DO_SET_MODE, 0, 1.0, 6.0, 0.0,
-                                                 float("nan"), float("nan"), float("nan"), float("nan")))
-        ep.send(mav.MAVLink_command_long_message(1, 1, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, 331, 4000, 0, 0, 0, 0, 0))
+        link.attach(asyncio.get_running_loop())
+        rate = await link.command(CMD_STATE_RATE, 250.0, retries=1, timeout=0.5)
+        fut = asyncio.ensure_future(link.command(CMD_OFFBOARD, retries=1, timeout=2.0))
         await asyncio.sleep(0.01)
-    asyncio.run(go())
+        ack = REG.new("VehicleCommandAck", command=176, result=0, target_system=1, target_component=191)
+        link._on_sample("vehicle_command_ack", REG.key("vehicle_command_ack"), REG.encode("VehicleCommandAck", ack), None, 1)
+        return rate, await fut
+    rate, offboard = asyncio.run(go())
+    assert rate == RESULT_UNSUPPORTED and offboard == 0
     assert len(sent) == 1
-    c = sent[0]
-    assert (c.command, c.param1, c.param2, c.target_system, c.source_system, c.source_component) == (176, 1.0, 6.0, 1, 1, 191)
-    assert np.isnan(c.param7) and c.from_external
-    assert len(got) == 1 and got[0].command == mav.MAV_CMD_SET_MESSAGE_INTERVAL
-    assert got[0].result == mav.MAV_RESULT_UNSUPPORTED
+    c = sent[0][1]
+    assert (c.command, c.param1, c.param2, c.param3, c.source_system, c.source_component) == (176, 1.0, 6.0, 0.0, 1, 191)
+    assert np.isnan(c.param7) and c.from_external and c.target_system == 1
+    link._send_command(CMD_LAND, 0, ())
+    link._send_command(CMD_ARM, 1, ())
+    assert (sent[1][1].command, sent[1][1].param2, sent[1][1].param3) == (176, 4.0, 6.0)
+    assert (sent[2][1].command, sent[2][1].param1, sent[2][1].confirmation) == (400, 1.0, 1)
 
 
 def test_a_vehicle_whose_tokens_name_another_message_version_is_refused(node):
-    ep = ZenohEndpoint(node)
+    ep = ZenohAutopilotLink(node)
     zid, guid = "ff" * 16, "ee" * 16
     good = [entity_token(REG, 0, zid, guid, "actuator_motors", False)]
     assert ep.graph_problems(good) == ([], True)

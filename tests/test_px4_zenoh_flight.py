@@ -16,8 +16,8 @@ import zenoh
 from offboard.config import load_config
 from offboard.mission import load_scenario
 from offboard.px4_zenoh.messages import ATTACHMENT, parse_entity_token, parse_key, registry
-from offboard.sim import run_inproc
-from offboard.sim_link import _free_tcp_port, fly_linked, run_sim
+from sitl.inproc import run_inproc
+from sitl.linked import _free_tcp_port, fly_linked, run_sim
 
 from test_link_sim import assert_same_flight
 
@@ -69,7 +69,7 @@ class _Cut:
     def on_row(self, rec, i):
         if rec.t[i] >= self.t_cut and self.t_last is None:
             self.t_last = rec.t[i]
-            ep = self.app.ep
+            ep = self.app.link
             orig = ep._publish
 
             def publish(pub, typ, msg, trailing_like_px4=False, orig=orig):

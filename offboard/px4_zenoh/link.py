@@ -1,32 +1,29 @@
 """The offboard app's link to PX4 over its zenoh bridge (layer 2, I/O).
 
-``hexa fly --connect zenoh/tcp/HOST:7447``: :class:`ZenohEndpoint` offers
-the offboard app exactly what it uses of ``offboard.mavlink.links.MavlinkEndpoint``
-(``send``, ``on_message``, ``attach``, ``counters``, ``warn``, ``rx_time_ns``,
-``close``), translating at the boundary, so the same app, controller,
-watchdog and safe abort fly over either transport:
+``hexa fly --connect zenoh/tcp/HOST:7447``: :class:`ZenohAutopilotLink` is
+the zenoh variant of ``offboard.app.link.AutopilotLink``, so the same flight
+session, controller, watchdog and safe abort fly over either transport:
 
-in (PX4 publishes)                          handed to the app as
-``/fmu/out/vehicle_odometry``               ODOMETRY (time_usec = timestamp_sample)
-``/fmu/out/vehicle_status``                 HEARTBEAT (custom mode from nav_state, armed, failsafe)
-``/fmu/out/vehicle_command_ack``            COMMAND_ACK
-``/fmu/out/vehicle_land_detected``          EXTENDED_SYS_STATE (landed state)
+in (PX4 publishes)                  to the session
+``/fmu/out/vehicle_odometry``       ``on_state(timestamp_sample, x, t_in)``, x validated (``convert``)
+``/fmu/out/vehicle_status``         found / armed / in_offboard (nav_state 14) / mode_name, ``on_status``
+``/fmu/out/vehicle_command_ack``    ``on_ack`` for the command it answers (addressed to us)
+``/fmu/out/vehicle_land_detected``  ``landed``
 
-out (the app sends)                         published as
-SET_ACTUATOR_CONTROL_TARGET                 ``/fmu/in/actuator_motors`` (rotors 1..6, NaN beyond;
-                                            timestamp_sample = the state's), plus
-                                            ``/fmu/in/offboard_control_mode`` (direct_actuator)
-                                            every 1 / px4_zenoh.offboard_mode_rate_hz of state time
-COMMAND_LONG (arm, DO_SET_MODE)             ``/fmu/in/vehicle_command``
-COMMAND_LONG SET_MESSAGE_INTERVAL           answered here UNSUPPORTED: PX4 sets its own rates
-HEARTBEAT                                   nothing (liveliness tokens say we are here)
+from the session                    published as
+``send_rotors``                     ``/fmu/in/actuator_motors`` (rotors 1..6, NaN beyond, timestamp_sample =
+                                    the state's), after ``/fmu/in/offboard_control_mode`` (direct_actuator)
+                                    every 1 / px4_zenoh.offboard_mode_rate_hz of state time
+offboard / land / arm / disarm      ``/fmu/in/vehicle_command`` (DO_SET_MODE with PX4's custom mode, ARM_DISARM)
+state rate                          answered here UNSUPPORTED: PX4's bridge publishes at PX4's rates
+heartbeat                           nothing: our rmw_zenoh liveliness tokens say we are here
 
-Bad input is counted like on MAVLink: payloads that do not decode
-(``rx_bad_packets``), foreign frames (``rx_invalid``); NaN, non-unit
-quaternions, duplicates and reorders reach the app, which counts them as it
-does for ODOMETRY.  A sample whose key carries another type hash is another
-PX4 message version: it is refused, counted (``rx_version_mismatch``) and
-``version_mismatch`` holds one line naming topic and hashes.
+Bad input is counted as on MAVLink: payloads that do not decode
+(``rx_bad_packets``), foreign frames, NaN/inf and non-unit quaternions
+(``rx_invalid``); duplicates and reorders are the session's to count.  A
+sample whose key carries another type hash is another PX4 message version:
+refused, counted (``rx_version_mismatch``), and ``version_mismatch`` holds one
+line naming topic and hashes, which the session refuses to fly with.
 """
 from __future__ import annotations
 
@@ -35,9 +32,12 @@ import logging
 import time
 from dataclasses import dataclass
 
+import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from ..mavlink.codec import px4_custom_mode
+from ..app.link import (CMD_ARM, CMD_DISARM, CMD_LAND, CMD_OFFBOARD, CMD_STATE_RATE, LANDED_IN_AIR, LANDED_ON_GROUND,
+                        RESULT_UNSUPPORTED, AutopilotLink)
+from ..mavlink.codec import PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, px4_custom_mode, px4_mode_name
 from ..mavlink.links import LinkCounters, _RateLimitedLog
 from . import convert as cv
 from .messages import TOPICS, DecodeError, VersionMismatch, check_peer_hash, parse_entity_token, parse_key
@@ -159,18 +159,23 @@ class _Translator:
         self.node.close()
 
 
-class ZenohEndpoint(_Translator):
-    """The app's end: PX4's /fmu/out topics in, /fmu/in topics out."""
+class ZenohAutopilotLink(_Translator, AutopilotLink):
+    """The app's :class:`offboard.app.link.AutopilotLink` to PX4's zenoh bridge:
+    PX4's /fmu/out topics in, /fmu/in topics out."""
 
     def __init__(self, node: ZenohNode, *, app_ids=(1, mav.MAV_COMP_ID_ONBOARD_COMPUTER),
                  offboard_mode_rate_hz: float = 10.0, name: str | None = None):
-        super().__init__(node, name or f"zenoh domain {node.domain}")
+        AutopilotLink.__init__(self)
+        _Translator.__init__(self, node, name or f"zenoh domain {node.domain}")
         self.app_ids = app_ids
         self.vehicle_ids = (1, 1)          # vehicle_status.system_id / component_id
+        self.tap = None                    # no raw-link recording over zenoh
         self._ocm_period_us = 1e6 / float(offboard_mode_rate_hz)
         self._last_ocm_us = None
         self._last_ocm_wall = 0.0
         self._nav_state = -1
+        self._pending: dict[int, str] = {}     # VehicleCommand id -> session command awaiting its ACK
+        self._x = np.zeros(13)
         self._pub = {t: node.publisher(t) for t in APP_PUBLISHES}
         for t in APP_SUBSCRIBES:
             node.subscribe(t, lambda k, p, a, ns, t=t: self._on_sample(t, k, p, a, ns))
@@ -179,7 +184,6 @@ class ZenohEndpoint(_Translator):
         self._motors = r.new("ActuatorMotors")
         self._ocm = r.new("OffboardControlMode", direct_actuator=True)
         self._cmd = r.new("VehicleCommand")
-        self._odom = MavView(mav.MAVLINK_MSG_ID_ODOMETRY, "ODOMETRY")
 
     # -- in ---------------------------------------------------------------------
     def _on_sample(self, topic: str, key: str, payload: bytes, att, rx_ns: int) -> None:
@@ -187,48 +191,39 @@ class ZenohEndpoint(_Translator):
         if m is None:
             return
         self.rx_time_ns = rx_ns
-        src = self.vehicle_ids
         if topic == "vehicle_odometry":
-            if m.pose_frame != cv.POSE_FRAME_NED or m.velocity_frame not in (cv.VELOCITY_FRAME_NED,
-                                                                            cv.VELOCITY_FRAME_BODY_FRD):
+            x = self._x
+            verdict = cv.state_from_odometry(m, x)
+            if verdict != cv.OK:
                 self.counters.rx_invalid += 1
-                self.warn("frame", "vehicle_odometry in pose frame %d / velocity frame %d dropped "
-                          "(NED pose, NED or body-FRD velocity expected)", m.pose_frame, m.velocity_frame)
+                self.warn("invalid state", "vehicle_odometry at %d us with %s (pose frame %d, velocity frame %d) "
+                          "dropped", m.timestamp_sample, cv.WHY[verdict], m.pose_frame, m.velocity_frame)
                 return
-            v = self._odom
-            v._src = src
-            v.time_usec = int(m.timestamp_sample)
-            v.x, v.y, v.z = m.position.tolist()
-            v.q = m.q.tolist()
-            v.vx, v.vy, v.vz = m.velocity.tolist()
-            v.rollspeed, v.pitchspeed, v.yawspeed = m.angular_velocity.tolist()
-            v.child_frame_id = (mav.MAV_FRAME_BODY_FRD if m.velocity_frame == cv.VELOCITY_FRAME_BODY_FRD
-                                else mav.MAV_FRAME_LOCAL_NED)
-            self._deliver(v)
+            if self.on_state is not None:
+                self.on_state(int(m.timestamp_sample), x, rx_ns)
         elif topic == "vehicle_status":
-            self.vehicle_ids = src = (int(m.system_id) or 1, int(m.component_id) or 1)
-            self._nav_state = int(m.nav_state)
-            main, sub = cv.mode_of_nav_state(m.nav_state)
+            self.vehicle_ids = (int(m.system_id) or 1, int(m.component_id) or 1)
+            self._nav_state = nav = int(m.nav_state)
             armed = m.arming_state == cv.ARMING_STATE_ARMED
-            base = mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mav.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-            status = mav.MAV_STATE_CRITICAL if m.failsafe else (mav.MAV_STATE_ACTIVE if armed else mav.MAV_STATE_STANDBY)
-            self._deliver(MavView(mav.MAVLINK_MSG_ID_HEARTBEAT, "HEARTBEAT", src, type=mav.MAV_TYPE_HEXAROTOR,
-                                  autopilot=mav.MAV_AUTOPILOT_PX4, base_mode=base,
-                                  custom_mode=px4_custom_mode(main, sub), system_status=status))
+            main, sub = cv.mode_of_nav_state(nav)
+            mode = px4_mode_name(px4_custom_mode(main, sub)) if (main, sub) != (0, 0) or nav == 0 else f"NAV_STATE({nav})"
+            if not self.found:
+                self.found = True
+                self._got_event(f"autopilot {self.vehicle_ids[0]}/{self.vehicle_ids[1]} found on zenoh domain "
+                                f"{self.node.domain}: {mode}, {'armed' if armed else 'disarmed'}")
+            self.armed = armed
+            self.in_offboard = nav == cv.NAV_OFFBOARD
+            self.mode_name = mode
+            self._got_status()
         elif topic == "vehicle_command_ack":
-            self._deliver(MavView(mav.MAVLINK_MSG_ID_COMMAND_ACK, "COMMAND_ACK", src, command=int(m.command),
-                                  result=int(m.result), progress=int(m.result_param1),
-                                  result_param2=int(m.result_param2), target_system=int(m.target_system),
-                                  target_component=int(m.target_component)))
+            if m.target_system not in (0, self.app_ids[0]) or m.target_component not in (0, self.app_ids[1]):
+                self.counters.rx_wrong_target += 1
+                return
+            cmd = self._pending.get(int(m.command))
+            if cmd is not None:
+                self._got_ack(cmd, int(m.result))
         elif topic == "vehicle_land_detected":
-            if m.landed:
-                ls = mav.MAV_LANDED_STATE_ON_GROUND
-            elif self._nav_state == cv.NAV_AUTO_LAND:
-                ls = mav.MAV_LANDED_STATE_LANDING
-            else:
-                ls = mav.MAV_LANDED_STATE_IN_AIR
-            self._deliver(MavView(mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, "EXTENDED_SYS_STATE", src,
-                                  vtol_state=mav.MAV_VTOL_STATE_UNDEFINED, landed_state=ls))
+            self.landed = LANDED_ON_GROUND if m.landed else LANDED_IN_AIR
 
     # -- before arming -------------------------------------------------------------
     def graph_problems(self, keys) -> tuple[list[str], bool]:
@@ -266,72 +261,71 @@ class ZenohEndpoint(_Translator):
         return ""
 
     # -- out ----------------------------------------------------------------------
-    def send(self, msg) -> bool:
-        mid = msg.get_msgId()
-        if mid == mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
-            return self._send_motors(msg.controls, int(msg.time_usec))
-        if mid == mav.MAVLINK_MSG_ID_COMMAND_LONG:
-            if msg.command == mav.MAV_CMD_SET_MESSAGE_INTERVAL:
-                self._local_ack(msg.command, mav.MAV_RESULT_UNSUPPORTED)
-                return True
-            return self._send_command(msg)
-        return True              # heartbeats and the rest: nothing to send over the bridge
+    def send_heartbeat(self) -> None:
+        """Nothing to send: our liveliness tokens tell PX4's graph we are here."""
 
-    def _send_motors(self, controls, t_sample_us: int) -> bool:
+    def send_rotors(self, time_usec: int, cmd) -> None:
+        """offboard_control_mode (direct_actuator) at its rate in the time of the
+        states the commands answer (lockstep: sim time; priming: the wall), then
+        actuator_motors with timestamp_sample = the state's time."""
         now_us = time.monotonic_ns() // 1000
-        # offboard_control_mode first, at its rate in the time of the states the
-        # commands answer (lockstep: sim time), or of the wall while priming
-        t_ocm = t_sample_us if t_sample_us else None
-        due = (self._last_ocm_us is None or t_ocm is None or t_ocm - self._last_ocm_us >= self._ocm_period_us
-               or t_ocm < self._last_ocm_us)
-        if t_ocm is None:
+        if time_usec:
+            due = (self._last_ocm_us is None or time_usec - self._last_ocm_us >= self._ocm_period_us
+                   or time_usec < self._last_ocm_us)
+        else:
             due = time.monotonic() - self._last_ocm_wall >= self._ocm_period_us * 1e-6
         if due:
             self._ocm.timestamp = now_us
             self._publish(self._pub["offboard_control_mode"], "OffboardControlMode", self._ocm)
             self._last_ocm_wall = time.monotonic()
-            if t_ocm is not None:
-                self._last_ocm_us = t_ocm
+            if time_usec:
+                self._last_ocm_us = time_usec
         m = self._motors
-        cv.fill_motors(m, controls, now_us, t_sample_us)
-        return self._publish(self._pub["actuator_motors"], "ActuatorMotors", m)
+        cv.fill_motors(m, cmd, now_us, time_usec)
+        self._publish(self._pub["actuator_motors"], "ActuatorMotors", m)
 
-    def _send_command(self, msg) -> bool:
+    def _send_command(self, cmd: str, attempt: int, params: tuple) -> None:
+        if cmd == CMD_STATE_RATE:           # PX4's bridge publishes at PX4's own rates
+            loop = self.node._loop
+            if loop is not None:
+                loop.call_soon(self._got_ack, cmd, RESULT_UNSUPPORTED)
+            return
+        cid, p = _VEHICLE_COMMANDS[cmd]
         c = self._cmd
         c.timestamp = time.monotonic_ns() // 1000
-        c.param1, c.param2, c.param3, c.param4 = msg.param1, msg.param2, msg.param3, msg.param4
-        c.param5, c.param6, c.param7 = msg.param5, msg.param6, msg.param7
-        c.command = int(msg.command)
-        c.target_system, c.target_component = int(msg.target_system), int(msg.target_component)
+        p = list(p) + [float("nan")] * (7 - len(p))
+        c.param1, c.param2, c.param3, c.param4, c.param5, c.param6, c.param7 = p
+        c.command = cid
+        c.target_system, c.target_component = self.vehicle_ids
         c.source_system, c.source_component = self.app_ids
-        c.confirmation = int(msg.confirmation) & 0xFF
+        c.confirmation = attempt & 0xFF
         c.from_external = True
-        return self._publish(self._pub["vehicle_command"], "VehicleCommand", c)
-
-    def _local_ack(self, command: int, result: int) -> None:
-        view = MavView(mav.MAVLINK_MSG_ID_COMMAND_ACK, "COMMAND_ACK", self.vehicle_ids, command=command,
-                       result=result, progress=0, result_param2=0, target_system=self.app_ids[0],
-                       target_component=self.app_ids[1])
-        loop = self.node._loop
-        if loop is not None:
-            loop.call_soon(self._deliver, view)
+        self._pending[cid] = cmd
+        self._publish(self._pub["vehicle_command"], "VehicleCommand", c)
 
 
-def open_zenoh_endpoint(url: str, cfg, *, app_ids=(1, mav.MAV_COMP_ID_ONBOARD_COMPUTER),
-                        share: ZenohNode | None = None) -> ZenohEndpoint:
+# session command -> (VehicleCommand id, params): PX4 commander's DO_SET_MODE
+# takes the custom main/sub mode as MAVLink's does
+_VEHICLE_COMMANDS = {
+    CMD_OFFBOARD: (mav.MAV_CMD_DO_SET_MODE, (1.0, float(PX4_MAIN_OFFBOARD), 0.0)),
+    CMD_LAND: (mav.MAV_CMD_DO_SET_MODE, (1.0, float(PX4_MAIN_AUTO), float(PX4_AUTO_LAND))),
+    CMD_ARM: (mav.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0)),
+    CMD_DISARM: (mav.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0)),
+}
+
+
+def open_zenoh_link(url: str, cfg, *, app_ids=(1, mav.MAV_COMP_ID_ONBOARD_COMPUTER),
+                    share: ZenohNode | None = None) -> ZenohAutopilotLink:
     """The app's endpoint for ``zenoh/tcp/HOST:PORT`` with the ``[px4_zenoh]``
     settings (``share``: ride on that node's session instead, see ZenohNode)."""
     pz = cfg.px4_zenoh
     node = ZenohNode(mode=pz.mode, connect=[] if share else [parse_zenoh_url(url)], domain=pz.domain_id,
                      name="hexa app", share=share)
     try:
-        return ZenohEndpoint(node, app_ids=app_ids, offboard_mode_rate_hz=pz.offboard_mode_rate_hz, name=url)
+        return ZenohAutopilotLink(node, app_ids=app_ids, offboard_mode_rate_hz=pz.offboard_mode_rate_hz, name=url)
     except Exception:
         node.close()
         raise
 
 
-def mismatch_of(ep) -> str:
-    """The version-mismatch line of a zenoh endpoint ('' for none or another link)."""
-    return getattr(ep, "version_mismatch", "") or ""
 

@@ -1,5 +1,5 @@
-"""``hexa sim --transport udp|serial|inproc``: the plant and the offboard app
-connected over real MAVLink, in one process.
+"""``hexa sim --transport udp|serial|zenoh|inproc``: the plant and the offboard
+app connected over real MAVLink (or PX4's zenoh bridge), in one process.
 
 Both run in the *same asyncio loop* on purpose: in lockstep they take turns
 (state out, command back), so one loop has no thread hand-offs, no GIL
@@ -13,7 +13,7 @@ advances the physics by exactly one control period, so the state sequence,
 timestamps (t = k Ts) and float32 quantisation are those of ``run_inproc``
 and the summary agrees with it to rounding.  The plant's truth rows (keyed
 by ODOMETRY ``time_usec``) are completed with the app's accepted command
-frame in the same process (``offboard.sim.complete_truth``).
+frame in the same process (``sitl.world.AppTruth``).
 ``wall_time_s`` and the real-time factor cover the flight (t = 0 to the end
 of the scenario), not the connect/preflight/arming preamble, which
 ``setup_wall_s`` reports.
@@ -30,11 +30,15 @@ import numpy as np
 
 from flight_logs.summary import summarize
 
-from .app import APP_COMPID, APP_SYSID, AppResult, OffboardApp
-from .config import Config
-from .mavlink.links import FdTransport, MavlinkEndpoint, UdpTransport, load_signing_key, open_serial
-from .mission import Scenario
-from .sim import SimResult, effective_config, run_inproc, series_from_record
+from offboard.app.mavlink_link import APP_COMPID, APP_SYSID, MavlinkAutopilotLink
+from offboard.app.session import AppResult, OffboardApp
+from offboard.config import Config
+from offboard.mavlink.links import FdTransport, MavlinkEndpoint, UdpTransport, load_signing_key, open_serial
+from offboard.mission import Scenario
+from offboard.mission import effective_config
+from sitl.inproc import SimResult, run_inproc
+from sitl.verdict import flight_verdict
+from sitl.world import AppTruth, series_from_record
 
 TRANSPORTS = ("udp", "serial", "zenoh", "inproc")
 
@@ -79,15 +83,15 @@ async def fly_linked(cfg: Config, sc: Scenario, transport: str = "udp", realtime
         # loop -- the same keys, CDR payloads, attachments and tokens, without
         # the GIL hand-offs of zenoh's socket threads (5-9x real time over TCP
         # in one process, where the same flight over UDP makes 14x)
+        from offboard.px4_zenoh.link import open_zenoh_link
         from sitl.zenoh_bridge import add_zenoh_bridge
-        from .px4_zenoh.link import open_zenoh_endpoint
         port = _free_tcp_port()
         eff = effective_config(cfg, sc)
         ap_ep = add_zenoh_bridge(ap, listen=[f"tcp/127.0.0.1:{port}"], domain=eff.px4_zenoh.domain_id,
                                  poll=not realtime)
         closers.append(ap_ep.close)
-        ep = open_zenoh_endpoint(f"zenoh/tcp/127.0.0.1:{port}", eff, app_ids=(APP_SYSID, APP_COMPID),
-                                 share=None if realtime else ap_ep.node)
+        link = ep = open_zenoh_link(f"zenoh/tcp/127.0.0.1:{port}", eff, app_ids=(APP_SYSID, APP_COMPID),
+                                    share=None if realtime else ap_ep.node)
     else:
         if wrap_plant_transport is not None:
             t_plant = wrap_plant_transport(t_plant)
@@ -96,6 +100,7 @@ async def fly_linked(cfg: Config, sc: Scenario, transport: str = "udp", realtime
         ap.add_link(t_plant, "onboard", name="plant")
         key = signing_key if app_signing_key is ... else app_signing_key
         ep = MavlinkEndpoint(t_app, APP_SYSID, APP_COMPID, signing_key=key, name=name)
+        link = MavlinkAutopilotLink(ep)
     for s in sinks:     # the flight log's raw-link recording (log.tlog), if on
         if getattr(s, "tlog", None) is not None:
             ep.tap = s.tlog.write
@@ -104,7 +109,7 @@ async def fly_linked(cfg: Config, sc: Scenario, transport: str = "udp", realtime
     # simulated watchdog allows for it (on hardware link.state_timeout_periods).
     kw = {"state_timeout_s": 0.3 if realtime else 2.0}
     kw.update(app_kwargs or {})
-    app = OffboardApp(cfg, sc, ep, sinks=sinks, truth_source=ap.truth_for, **kw)
+    app = OffboardApp(cfg, sc, link, sinks=sinks, truth_source=AppTruth(ap.truth_for), **kw)
     if on_app is not None:
         on_app(app)
     plant_task = asyncio.get_running_loop().create_task(ap.run())
@@ -137,7 +142,8 @@ def run_sim(cfg: Config, scenario: Scenario, transport: str = "udp", realtime: b
             **kw) -> SimResult:
     """Fly ``scenario`` over ``transport`` and summarise it like ``run_inproc``.
 
-    Raises :class:`SimLinkError` when the flight did not complete."""
+    The summary's ``verdict`` says whether it completed; :class:`SimLinkError`
+    only when not a single period was flown."""
     if transport == "inproc":
         return run_inproc(cfg, scenario, true_vehicle=true_vehicle, sinks=sinks, seed=seed,
                           **({"realtime": True} if realtime else {}))
@@ -150,9 +156,8 @@ def run_sim(cfg: Config, scenario: Scenario, transport: str = "udp", realtime: b
     res, ap, app = asyncio.run(fly_linked(cfg, scenario, transport, realtime, sinks=sinks, seed=seed,
                                           signing_key=signing_key, true_vehicle=true_vehicle, **kw))
     total = time.perf_counter() - wall0
-    if res.n_flight < app.n_flight:
-        raise SimLinkError(f"hexa sim over {transport}: the flight stopped at {res.n_flight} of "
-                           f"{app.n_flight} periods: {res.status}: {res.message}")
+    if res.n_flight == 0:
+        raise SimLinkError(f"hexa sim over {transport}: no period flown: {res.status}: {res.message}")
     return SimResult(summarize_linked(res, app, ap, eff, scenario, transport, realtime, total), res.record, eff, scenario)
 
 
@@ -167,6 +172,9 @@ def summarize_linked(res: AppResult, app: OffboardApp, ap, cfg: Config, sc: Scen
     s = summarize(series_from_record(res.record, [p.name for p in sc.phases], cfg.tank.enabled, n=n),
                   tank_enabled=cfg.tank.enabled, meta=meta)
     lat = res.latency_ns[:n] / 1e3
+    s.update(flight_verdict(cfg, sc, res.record, n, res.status, res.reason))
+    if n < app.n_flight and s["verdict"] == "completed":     # cannot happen: the app says why it stopped
+        s.update(verdict="aborted", verdict_reason=f"the flight stopped at {n} of {app.n_flight} periods")
     s["link"] = {"app_status": res.status, "app_message": res.message,
                  "app": res.counters, "plant": [e.counters.as_dict() for e in ap.endpoints],
                  "latency_us": {"median": float(np.median(lat)) if lat.size else None,
