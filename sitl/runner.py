@@ -137,6 +137,9 @@ def plant_main(args: argparse.Namespace) -> int:
         asyncio.run(main())
     except KeyboardInterrupt:
         pass
+    finally:
+        for ep in ap.endpoints:     # a Ctrl-C before the loop ran: a zenoh session left open hangs the exit
+            ep.close()
     n = ap.answered_in_time + ap.answered_late
     print(f"hexa plant: stopped after {ap.steps_total} physics steps; {ap.answered_in_time} of {n} offboard "
           f"periods answered in time, {ap.overruns} real-time overruns")

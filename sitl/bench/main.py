@@ -75,6 +75,7 @@ GROUPS = {
     "link": "sitl.bench.link",
     "sweep": "sitl.bench.sweep",
     "px4_zenoh": "offboard.px4_zenoh.bench",
+    "px4_zenoh_link": "sitl.bench.zenoh",
 }
 
 

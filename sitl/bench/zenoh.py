@@ -1,0 +1,88 @@
+"""PX4 zenoh bridge benchmarks, side by side with MAVLink in one run (numbers,
+no asserts): ``hexa bench --only px4_zenoh_link`` or ``python -m sitl.bench.zenoh``.
+
+- ``realtime_250hz``: ``hexa plant --bridge zenoh`` as a separate process in
+  real time (like a Pixhawk with PX4's zenoh module on the other end), the app
+  here at 250 Hz over TCP on loopback; state-in -> command-out latency in the
+  app (from the sample leaving zenoh's receive callback to the
+  actuator_motors put), median and p99, every period answered or not.  The
+  same with MAVLink over UDP (``sitl.bench.link.realtime``) right after.
+- ``lockstep``: the full paper-sim, ``hexa sim --transport zenoh`` (lockstep,
+  one polled session), and over UDP, real-time factors of the flight.
+"""
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from offboard.app.mavlink_link import APP_COMPID, APP_SYSID
+from offboard.app.session import OffboardApp
+from offboard.config import load_config
+from offboard.mission import load_scenario
+from offboard.px4_zenoh.link import open_zenoh_link
+from sitl.bench.link import realtime as mavlink_realtime
+from sitl.linked import _free_tcp_port, run_sim
+
+
+def realtime(rate_hz: float = 250.0, duration_s: float = 10.0) -> dict:
+    sets = [f"controller.rate_hz={rate_hz}", f"scenario.duration_s={duration_s}", "telemetry.enabled=false"]
+    port = _free_tcp_port()
+    listen = f'px4_zenoh.listen=["tcp/127.0.0.1:{port}"]'
+    cfg = load_config(None, [sets[0], sets[2]])
+    sc = load_scenario("paper-sim", [sets[1]])
+    cmd = [sys.executable, "-m", "sitl.runner", "--realtime", "--bridge", "zenoh", "--scenario", "paper-sim",
+           "--gcs-port", "0", "--set", listen] + [a for s in sets for a in ("--set", s)]
+    plant = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"), text=True)
+    try:
+        time.sleep(2.0)                   # the plant's session listening
+        link = open_zenoh_link(f"zenoh/tcp/127.0.0.1:{port}", cfg, app_ids=(APP_SYSID, APP_COMPID))
+        app = OffboardApp(cfg, sc, link, heartbeat_timeout_s=30.0, state_timeout_s=1.0)
+        try:
+            res = asyncio.run(app.run())
+        finally:
+            link.close()
+    finally:
+        plant.terminate()
+        out, _ = plant.communicate(timeout=10)
+    m = re.search(r"(\d+) of (\d+) offboard periods answered in time, (\d+) real-time overruns", out or "")
+    in_time, n_per, overruns = (int(m.group(1)), int(m.group(2)), int(m.group(3))) if m else (0, 0, -1)
+    lat = res.latency_ns[:res.n_flight] / 1e3
+    t = res.record.view("t")[:res.n_flight]
+    steps = np.round(np.diff(t) / app.Ts).astype(int) if t.size > 1 else np.zeros(0, int)
+    missed = int(np.sum(np.maximum(steps - 1, 0)))
+    return {"rate_hz": rate_hz, "status": res.status, "periods": int(round(duration_s * rate_hz)),
+            "answered": int(res.n_flight), "missed_periods": missed,
+            "plant_periods_answered_in_time": in_time, "plant_offboard_periods": n_per,
+            "in_time_fraction": in_time / n_per if n_per else 0.0, "plant_overruns": overruns,
+            "latency_median_us": float(np.median(lat)) if lat.size else None,
+            "latency_p99_us": float(np.percentile(lat, 99)) if lat.size else None,
+            "latency_max_us": float(np.max(lat)) if lat.size else None}
+
+
+def lockstep(transport: str) -> dict:
+    cfg = load_config()
+    s = run_sim(cfg, load_scenario("paper-sim"), transport).summary
+    return {"sim_time_s": s["sim_time_s"], "wall_time_s": s["wall_time_s"], "real_time_factor": s["real_time_factor"],
+            "app_latency_median_us": s["link"]["latency_us"]["median"]}
+
+
+def run() -> dict:
+    out = {"zenoh_realtime_250hz": realtime(), "mavlink_realtime_250hz": mavlink_realtime(250.0, 10.0),
+           "zenoh_lockstep_paper_sim": lockstep("zenoh"), "udp_lockstep_paper_sim": lockstep("udp")}
+    out["targets"] = {"zenoh_latency_median_us_max": 300.0, "zenoh_latency_p99_us_max": 1500.0,
+                      "zenoh_lockstep_rtf_min": 30.0}
+    return out
+
+
+if __name__ == "__main__":
+    t0 = time.perf_counter()
+    print(json.dumps(run(), indent=2))
+    print(f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
