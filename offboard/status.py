@@ -17,7 +17,9 @@ from .mavlink.links import LinkError, parse_url
 
 def add_status_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--connect", default="udpin://0.0.0.0:14540", metavar="URL",
-                   help="udpin://HOST:PORT, udpout://HOST:PORT, serial:/dev/ttyACM0:921600")
+                   help="udpin://HOST:PORT, udpout://HOST:PORT, serial:/dev/ttyACM0:921600 (MAVLink) or "
+                        "zenoh/tcp/HOST:7447 (PX4's zenoh bridge)")
+    p.add_argument("--domain", type=int, default=0, help="zenoh: PX4's ZENOH_DOMAIN_ID")
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the autopilot")
     p.add_argument("--window", type=float, default=1.0, help="seconds over which stream rates are measured")
     p.add_argument("--json", default=None, metavar="PATH", help="also write the status as JSON")
@@ -129,22 +131,47 @@ def format_status(s: dict) -> str:
         lines.append("health     " + ("all ok" if not bad else "NOT ok: " + ", ".join(bad)))
     r = s["rates_hz"]
     lines.append(f"streams    odometry {r['odometry']:.0f} Hz   attitude {r['attitude_quaternion']:.0f} Hz")
+    if "message_versions" in s:
+        mv = s["message_versions"]
+        lines.append("messages   " + (mv if isinstance(mv, str) else "MISMATCH: " + "; ".join(mv)))
     return "\n".join(lines)
 
 
 def status_main(args: argparse.Namespace) -> int:
     """``hexa status``: prints the status; 0 when an autopilot answered."""
     url = getattr(args, "connect", "udpin://0.0.0.0:14540")
+    zenoh = url.strip().startswith("zenoh")
     try:
-        parse_url(url)
+        if zenoh:
+            from .px4_zenoh.link import parse_zenoh_url
+            from .px4_zenoh.node import ZenohLinkError
+            try:
+                parse_zenoh_url(url)
+            except ZenohLinkError as e:
+                raise LinkError(str(e)) from None
+        else:
+            parse_url(url)
     except LinkError as e:
         print(f"hexa status: {e}", file=sys.stderr)
         return 2
     timeout = float(getattr(args, "timeout", 5.0))
+    window = float(getattr(args, "window", 1.0))
     try:
-        s = asyncio.run(gather_status(url, timeout, float(getattr(args, "window", 1.0))))
+        if zenoh:
+            from .px4_zenoh.status import gather_zenoh_status
+            s = asyncio.run(gather_zenoh_status(url, int(getattr(args, "domain", 0)), timeout, window))
+            if s is not None and "system_id" not in s:
+                print(f"hexa status: {s['version_mismatch'][0]}", file=sys.stderr)
+                return 1
+        else:
+            s = asyncio.run(gather_status(url, timeout, window))
     except KeyboardInterrupt:
         return 130
+    except RuntimeError as e:
+        if type(e).__name__ != "ZenohLinkError":
+            raise
+        print(f"hexa status: {e}", file=sys.stderr)
+        return 1
     except Exception as e:  # noqa: BLE001 - a connection problem is a one-line message, not a traceback
         print(f"hexa status: cannot connect to {url}: {e}", file=sys.stderr)
         return 1
