@@ -208,7 +208,8 @@ class Px4ZenohConfig:
     mode: str = _f("client", "", "zenoh mode of the app: client (to a router or the plant) or peer", one_of("peer", "client"))
     offboard_mode_rate_hz: float = _f(10.0, "Hz", "offboard_control_mode rate, in state time (PX4 needs >= 2 Hz)", lambda v: None if v >= 2 else "must be >= 2 (PX4's offboard rule)")
     listen: list = _fl(["tcp/127.0.0.1:7447"], "", "endpoints the plant listens on (hexa plant --bridge zenoh)")
-    connect_timeout_s: float = _f(10.0, "s", "how long the app waits for the vehicle's first vehicle_status", positive)
+    px4_release: str = _f("main-8765275b", "", "PX4 release whose message definitions the plant speaks "
+                          "(the app decodes every known one)", one_of("main-8765275b", "v1.17", "v1.18"))
 
 
 @dataclass(frozen=True)

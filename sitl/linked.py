@@ -88,7 +88,7 @@ async def fly_linked(cfg: Config, sc: Scenario, transport: str = "udp", realtime
         port = _free_tcp_port()
         eff = effective_config(cfg, sc)
         ap_ep = add_zenoh_bridge(ap, listen=[f"tcp/127.0.0.1:{port}"], domain=eff.px4_zenoh.domain_id,
-                                 poll=not realtime)
+                                 poll=not realtime, release=eff.px4_zenoh.px4_release)
         closers.append(ap_ep.close)
         link = ep = open_zenoh_link(f"zenoh/tcp/127.0.0.1:{port}", eff, app_ids=(APP_SYSID, APP_COMPID),
                                     share=None if realtime else ap_ep.node)

@@ -100,7 +100,8 @@ def plant_main(args: argparse.Namespace) -> int:
             from offboard.px4_zenoh.node import ZenohLinkError
             from .zenoh_bridge import add_zenoh_bridge
             try:
-                zb = add_zenoh_bridge(ap, listen=cfg.px4_zenoh.listen, domain=cfg.px4_zenoh.domain_id)
+                zb = add_zenoh_bridge(ap, listen=cfg.px4_zenoh.listen, domain=cfg.px4_zenoh.domain_id,
+                                      release=cfg.px4_zenoh.px4_release)
             except ZenohLinkError as e:
                 raise LinkError(str(e)) from None
             where = f"PX4 zenoh bridge, domain {cfg.px4_zenoh.domain_id}, listening on {', '.join(cfg.px4_zenoh.listen)}"

@@ -152,10 +152,12 @@ class PlantZenohEndpoint(_Translator):
 
 
 def add_zenoh_bridge(ap, *, listen=(), connect=(), mode: str = "peer", domain: int = 0,
-                     name: str = "hexa plant", poll: bool = False) -> PlantZenohEndpoint:
+                     name: str = "hexa plant", poll: bool = False, release: str | None = None) -> PlantZenohEndpoint:
     """Open a zenoh session and serve it from ``ap`` as its onboard link
-    (``poll``: the app will share the session, see ``ZenohNode``)."""
-    node = ZenohNode(mode=mode, listen=listen, connect=connect, domain=domain, name=name, poll=poll)
+    (``poll``: the app will share the session, see ``ZenohNode``; ``release``:
+    the PX4 release whose message definitions the plant speaks)."""
+    node = ZenohNode(mode=mode, listen=listen, connect=connect, domain=domain, name=name, poll=poll,
+                     release=release)
     try:
         ep = PlantZenohEndpoint(node, ap)
     except Exception:

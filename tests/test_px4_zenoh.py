@@ -227,3 +227,16 @@ def test_nav_state_follows_px4s_mode_mapping():
     assert cv.nav_state_of(PX4_MAIN_AUTO, PX4_AUTO_LAND) == 18
     for nav in (0, 1, 2, 4, 5, 14, 18):
         assert cv.nav_state_of(*cv.mode_of_nav_state(nav)) == nav
+
+
+def test_the_shipped_px4_releases_differ_only_in_vehicle_status():
+    from offboard.px4_zenoh.messages import RELEASES, release_speaking
+    hashes = {name: registry(name).hashes for name in RELEASES}
+    # computed from px4_msgs release/1.17 and release/1.18 (PX4 a64536802b5a, 993f542f4d97)
+    assert hashes["v1.17"]["VehicleStatus"] == "RIHS01_828bddbb7d4c2aa6ad93757955f6893be1ec5d8f11885ec7715bcdd76b5226c9"
+    assert hashes["v1.18"]["VehicleStatus"] == "RIHS01_573d6f1a6c3fafbced3ec730dc37f16e96ff0596b64cc651515b31b4b3507c6f"
+    for name, h in hashes.items():
+        assert {t: v for t, v in h.items() if t != "VehicleStatus"} == \
+            {t: v for t, v in REG.hashes.items() if t != "VehicleStatus"}, name
+        assert release_speaking("VehicleStatus", h["VehicleStatus"]).release == name
+    assert release_speaking("VehicleStatus", "RIHS01_00") is None

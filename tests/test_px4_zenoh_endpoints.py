@@ -91,6 +91,18 @@ def test_garbage_bad_states_foreign_frames_and_other_versions_never_reach_the_se
     assert len(got["states"]) == 1
 
 
+def test_a_vehicle_status_of_another_known_px4_release_is_read_with_that_releases_definition(node):
+    link, got = _link(node)
+    v18 = registry("v1.18")
+    st = v18.new("VehicleStatus", nav_state=cv.NAV_OFFBOARD, arming_state=cv.ARMING_STATE_ARMED, system_id=1,
+                 component_id=1, accepts_offboard_setpoints=True)
+    link._on_sample("vehicle_status", v18.key("vehicle_status"), v18.encode_like_px4("VehicleStatus", st), None, 1)
+    assert link.found and link.armed and link.in_offboard and link.peer_releases["vehicle_status"] == "v1.18"
+    assert link.counters.rx_version_mismatch == 0 and link.version_mismatch == ""
+    # the same bytes under our own hash would be misread: the hash decides, not the length
+    assert REG.hashes["VehicleStatus"] != v18.hashes["VehicleStatus"]
+
+
 def _capture(link):
     sent = []
     link._publish = lambda pub, typ, msg, trailing_like_px4=False: sent.append((typ, REG.decode(typ, REG.encode(typ, msg)))) or True

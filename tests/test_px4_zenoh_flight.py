@@ -286,6 +286,16 @@ def test_bad_states_duplicates_and_reorders_at_the_app_are_counted_and_the_fligh
     assert res.n_flight == app.n_flight
 
 
+def test_a_plant_speaking_px4_v1_18_flies_the_same_flight():
+    cfg = load_config(None, ["telemetry.enabled=false"])
+    sc = load_scenario("paper-sim", ["scenario.duration_s=3.0"])
+    a = run_sim(cfg, sc, "zenoh")
+    b = run_sim(load_config(None, ["telemetry.enabled=false", "px4_zenoh.px4_release=v1.18"]), sc, "zenoh")
+    assert b.summary["link"]["app_status"] == "completed"
+    assert_same_flight(a.summary, b.summary)
+    assert b.summary["link"]["app"]["rx_version_mismatch"] == 0
+
+
 def test_real_time_flight_over_tcp_sessions_completes():
     cfg = load_config(None, ["telemetry.enabled=false"])
     sc = load_scenario("paper-sim", ["scenario.duration_s=2.0"])

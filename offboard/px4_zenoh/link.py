@@ -22,8 +22,10 @@ Bad input is counted as on MAVLink: payloads that do not decode
 (``rx_bad_packets``), foreign frames, NaN/inf and non-unit quaternions
 (``rx_invalid``); duplicates and reorders are the session's to count.  A
 sample whose key carries another type hash is another PX4 message version:
-refused, counted (``rx_version_mismatch``), and ``version_mismatch`` holds one
-line naming topic and hashes, which the session refuses to fly with.
+one of a known PX4 release (``messages.RELEASES``) is decoded with that
+release's definition; any other is refused, counted (``rx_version_mismatch``),
+and ``version_mismatch`` holds one line naming topic and hashes, which the
+session refuses to fly with.
 """
 from __future__ import annotations
 
@@ -40,7 +42,7 @@ from ..app.link import (CMD_ARM, CMD_DISARM, CMD_LAND, CMD_OFFBOARD, CMD_STATE_R
 from ..mavlink.codec import PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, px4_custom_mode, px4_mode_name
 from ..mavlink.links import LinkCounters, _RateLimitedLog
 from . import convert as cv
-from .messages import TOPICS, DecodeError, VersionMismatch, check_peer_hash, parse_entity_token, parse_key
+from .messages import RELEASES, TOPICS, DecodeError, VersionMismatch, parse_entity_token, parse_key, peer_registry
 from .node import ZenohLinkError, ZenohNode
 
 log = logging.getLogger("hexa.px4_zenoh")
@@ -101,7 +103,8 @@ class _Translator:
         self.counters = ZenohCounters()
         self.bad = _RateLimitedLog(log)
         self.version_mismatch = ""
-        self._checked: set[str] = set()
+        self.peer_releases: dict[str, str] = {}      # topic -> PX4 release whose definition the vehicle uses
+        self._key_reg: dict = {}                     # key -> the registry that decodes it
         self.rx_time_ns = 0
         self.on_message = None
 
@@ -112,18 +115,23 @@ class _Translator:
         """The message, or None (counted) for another version or a bad payload."""
         c = self.counters
         c.rx_bytes += len(payload)
-        if key not in self._checked:
+        reg = self._key_reg.get(key)
+        if reg is None:
             try:
-                check_peer_hash(self.reg, topic, parse_key(key).type_hash)
+                reg = peer_registry(self.reg, topic, parse_key(key).type_hash)
             except (DecodeError, VersionMismatch) as e:
                 c.rx_version_mismatch += 1
                 if not self.version_mismatch:
                     self.version_mismatch = str(e)
                     log.error("%s: %s", self.name, e)
                 return None
-            self._checked.add(key)
+            self._key_reg[key] = reg
+            self.peer_releases[topic] = reg.release
+            if reg is not self.reg:
+                log.info("%s: %s comes in PX4 %s's definition (%s)", self.name, topic, reg.release,
+                         RELEASES[reg.release][1])
         try:
-            m = self.reg.decode(TOPIC_TYPES[topic], payload)
+            m = reg.decode(TOPIC_TYPES[topic], payload)
         except DecodeError as e:
             c.rx_bad_packets += 1
             self.warn("bad payload", "%s", e)
@@ -240,7 +248,7 @@ class ZenohAutopilotLink(_Translator, AutopilotLink):
                 continue
             motors_seen |= topic == "actuator_motors" and e.kind == "MS"
             try:
-                check_peer_hash(self.reg, topic, e.type_hash)
+                peer_registry(self.reg, topic, e.type_hash)
             except VersionMismatch as err:
                 problems.append(str(err))
         return problems, motors_seen

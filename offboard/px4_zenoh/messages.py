@@ -33,6 +33,14 @@ from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
 MSG_DIR = Path(__file__).with_name("msg")
 PX4_RELEASE = "PX4 main 8765275b5d1a (2026-03-18; px4_msgs b088bd069cd7)"
+# PX4 releases whose definitions ship here: name -> (overlay folder in msg/, what it is).
+# Every other message the app uses has the same definition (same type hash) in all of them.
+RELEASES = {
+    "main-8765275b": (None, PX4_RELEASE + ", the observed SITL build"),
+    "v1.17": ("releases/v1.17", "PX4 release/1.17 a64536802b5a (px4_msgs 86d8239e962f): VehicleStatus v1"),
+    "v1.18": ("releases/v1.18", "PX4 release/1.18 993f542f4d97 (px4_msgs 598c7aad7b23): VehicleStatus v4"),
+}
+DEFAULT_RELEASE = "main-8765275b"
 PACKAGE = "px4_msgs"
 KEY_TYPE_PREFIX = "px4_msgs::msg::dds_::"
 CDR_LE_HEADER = b"\x00\x01\x00\x00"
@@ -98,12 +106,17 @@ def full_name(typ: str) -> str:
 class Registry:
     """PX4's message types from one directory of ``.msg`` files."""
 
-    def __init__(self, msg_dir: Path = MSG_DIR):
+    def __init__(self, release: str = DEFAULT_RELEASE, msg_dir: Path = MSG_DIR):
+        if release not in RELEASES:
+            raise ValueError(f"PX4 release {release!r}: known are {', '.join(RELEASES)}")
+        self.release = release
+        overlay = RELEASES[release][0]
         self.store = get_typestore(Stores.EMPTY)
         self.texts: dict[str, str] = {}
         types = {}
         for t in sorted({tp.type for tp in TOPICS.values()}):
-            text = (msg_dir / f"{t}.msg").read_text()
+            f = msg_dir / overlay / f"{t}.msg" if overlay else None
+            text = (f if f is not None and f.exists() else msg_dir / f"{t}.msg").read_text()
             self.texts[t] = text
             types.update(get_types_from_msg(text, full_name(t)))
         self.store.register(types)
@@ -195,10 +208,19 @@ def _uorb_size(store, name: str) -> int:
     return (n + 7) // 8 * 8
 
 
-@lru_cache(maxsize=1)
-def registry() -> Registry:
-    """The one registry of the PX4 release named in PX4_RELEASE."""
-    return Registry()
+@lru_cache(maxsize=None)
+def registry(release: str = DEFAULT_RELEASE) -> Registry:
+    """The registry of one PX4 release (default: the one named in PX4_RELEASE)."""
+    return Registry(release)
+
+
+def release_speaking(typ: str, type_hash: str) -> Registry | None:
+    """The registry of a known PX4 release whose ``typ`` has this hash, if any."""
+    for name in RELEASES:
+        r = registry(name)
+        if r.hashes.get(typ) == type_hash:
+            return r
+    return None
 
 
 # ---- keys and liveliness tokens --------------------------------------------
@@ -259,8 +281,19 @@ def check_peer_hash(reg: Registry, topic: str, type_hash: str) -> None:
     if type_hash != mine:
         raise VersionMismatch(
             f"/fmu/{t.direction}/{topic}: the vehicle uses {t.type} {type_hash}, this stack speaks {mine} "
-            f"({PX4_RELEASE}): another PX4 message version; fly a PX4 built from that release or update "
-            f"offboard/px4_zenoh/msg/")
+            f"({RELEASES[reg.release][1]}) and knows PX4 {', '.join(RELEASES)}: another PX4 message version; "
+            f"fly a PX4 of a known release or add its definitions to offboard/px4_zenoh/msg/releases/")
+
+
+def peer_registry(reg: Registry, topic: str, type_hash: str) -> Registry:
+    """The registry that decodes ``topic`` with this type hash: ``reg``, or a
+    known PX4 release whose definition has that hash; VersionMismatch if none."""
+    if reg.hashes[TOPICS[topic].type] == type_hash:
+        return reg
+    other = release_speaking(TOPICS[topic].type, type_hash)
+    if other is None:
+        check_peer_hash(reg, topic, type_hash)
+    return other
 
 
 # ---- the rmw_zenoh attachment --------------------------------------------------

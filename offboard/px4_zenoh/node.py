@@ -83,11 +83,11 @@ class ZenohNode:
 
     def __init__(self, *, mode: str = "peer", listen=(), connect=(), domain: int = 0,
                  name: str = "px4_zenoh", reg: Registry | None = None, multicast_scouting: bool = False,
-                 share: "ZenohNode | None" = None, poll: bool = False):
+                 share: "ZenohNode | None" = None, poll: bool = False, release: str | None = None):
         """``poll``: this session will be shared, deliver by polling (see the
         module doc); ``share``: use that (polling) node's session, which stays
         its owner's to close."""
-        self.reg = reg or registry()
+        self.reg = reg or (registry(release) if release else registry())
         self.domain = int(domain)
         self.name = name
         self._owns_session = share is None

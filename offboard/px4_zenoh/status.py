@@ -15,7 +15,7 @@ import numpy as np
 from ..geometry import quat_to_rot, rot_to_euler
 from ..mavlink.codec import px4_custom_mode, px4_mode_name
 from . import convert as cv
-from .messages import PX4_RELEASE, TOPICS, VersionMismatch, check_peer_hash, parse_entity_token, parse_key, registry
+from .messages import TOPICS, VersionMismatch, parse_entity_token, parse_key, peer_registry, registry
 from .link import parse_zenoh_url
 from .node import ZenohNode
 
@@ -29,11 +29,13 @@ async def gather_zenoh_status(url: str, domain: int = 0, timeout: float = 5.0, w
     seen: dict[str, object] = {}
     times: dict[str, list] = {t: [] for t in WATCH}
     problems: list[str] = []
+    releases: set[str] = set()
     try:
         def on(topic, key, payload, att, ns):
             try:
-                check_peer_hash(reg, topic, parse_key(key).type_hash)
-                seen[topic] = reg.decode(TOPICS[topic].type, payload)
+                r = peer_registry(reg, topic, parse_key(key).type_hash)
+                seen[topic] = r.decode(TOPICS[topic].type, payload)
+                releases.add(r.release)
             except (VersionMismatch, ValueError) as e:
                 if str(e) not in problems:
                     problems.append(str(e))
@@ -79,10 +81,10 @@ async def gather_zenoh_status(url: str, domain: int = 0, timeout: float = 5.0, w
         topic = e.topic_path.rsplit("/", 1)[-1]
         if topic in TOPICS and TOPICS[topic].path == e.topic_path:
             try:
-                check_peer_hash(reg, topic, e.type_hash)
+                releases.add(peer_registry(reg, topic, e.type_hash).release)
             except VersionMismatch as err:
                 if str(err) not in problems:
                     problems.append(str(err))
-    out["message_versions"] = "match " + PX4_RELEASE if not problems else problems
+    out["message_versions"] = ("known: PX4 " + ", ".join(sorted(releases))) if not problems else problems
     out["rmw_zenoh_tokens"] = len(tokens)
     return out
