@@ -215,3 +215,18 @@ def test_the_plant_endpoint_answers_like_px4_and_refuses_what_px4_refuses(node):
     assert out[-1][0] == "VehicleCommandAck" and (out[-1][1].command, out[-1][1].target_component) == (400, 191)
     ep.send(mav.MAVLink_extended_sys_state_message(0, mav.MAV_LANDED_STATE_IN_AIR))
     assert out[-1][0] == "VehicleLandDetected" and not out[-1][1].landed
+
+
+@pytest.mark.parametrize("argv, code, words", [
+    (["fly", "--connect", "zenoh/ftp/x", "--scenario", "paper-sim", "--yes"], 2, "zenoh/tcp/HOST:PORT"),
+    (["fly", "--connect", "zenoh/tcp/127.0.0.1:1", "--scenario", "paper-sim", "--yes"], 2, "cannot open a zenoh session"),
+    (["sim", "--transport", "zenoh", "--set", "px4_zenoh.px4_release=v9"], 2, "must be one of"),
+    (["status", "--connect", "zenoh/tcp/127.0.0.1:1", "--timeout", "1"], 1, "cannot open a zenoh session"),
+])
+def test_bad_zenoh_input_on_the_command_line_gets_one_line(argv, code, words):
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "offboard.cli", *argv], capture_output=True, text=True, timeout=120)
+    assert r.returncode == code, r.stderr
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and words in lines[0] and "Traceback" not in r.stderr

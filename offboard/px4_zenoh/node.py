@@ -97,7 +97,7 @@ class ZenohNode:
             try:
                 self.session = zenoh.open(make_config(mode, list(listen), list(connect), multicast_scouting, 2000))
             except Exception as e:  # noqa: BLE001 - zenoh errors carry no stable type
-                raise ZenohLinkError(f"{name}: cannot open a zenoh session ({mode}, listen {list(listen)}, "
+                raise ZenohLinkError(f"cannot open a zenoh session ({name}, {mode}, listen {list(listen)}, "
                                      f"connect {list(connect)}): {_short(e)}") from None
         _OPEN.add(self)
         self.zid = str(self.session.info.zid())
