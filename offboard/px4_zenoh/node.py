@@ -111,6 +111,10 @@ class ZenohNode:
         self._chans: list = []
         self._chan_dirs: dict = {}
         self._timer = None
+        self._expected = 0            # local puts on topics we read, not yet seen in our channels
+        self._spins = 0
+        self.rx_seen = 0
+        self.late_polls = 0
         self._declared: list = []
         self._pubs: dict[str, Publisher] = {}
         self._loop = None
@@ -134,7 +138,8 @@ class ZenohNode:
         key = self.reg.key(topic, self.domain)
         p = self._declare(key, lambda: self.session.declare_publisher(
             key, congestion_control=zenoh.CongestionControl.DROP, express=True))
-        pub = Publisher(p, os.urandom(16), self._kick_group if self.poll else None)
+        d = TOPICS[topic].direction
+        pub = Publisher(p, os.urandom(16), (lambda d=d: self._kick_group(d)) if self.poll else None)
         self._pubs[topic] = pub
         return pub
 
@@ -187,9 +192,12 @@ class ZenohNode:
             self._timer = loop.call_later(0.02, self._tick)
 
     # polling nodes
-    def _kick_group(self) -> None:
+    def _kick_group(self, direction: str) -> None:
+        """After a put on a ``direction`` topic: wake the nodes of the group that read it."""
         for n in self._group:
-            n._kick()
+            if direction in n._chan_dirs:
+                n._expected += 1
+                n._kick()
 
     def _kick(self) -> None:
         if self._chans and not self._pending and self._loop is not None and not self._closed:
@@ -204,6 +212,27 @@ class ZenohNode:
 
     def _poll(self) -> None:
         self._pending = False
+        n0 = self.rx_seen
+        self._drain_channels()
+        got = self.rx_seen - n0
+        self._expected = max(0, self._expected - got)
+        if got:
+            self._spins = 0
+        if self._spins > 1200:        # ~1 s: that sample was dropped, stop looking for it
+            self._expected = self._spins = 0
+        if self._expected and not self._closed and self._loop is not None:
+            # zenoh has not routed a local put into the channel yet (rare): look
+            # again on the next loop turn, then every millisecond
+            self._spins += 1
+            self.late_polls += 1
+            if not self._pending:
+                self._pending = True
+                if self._spins < 200:
+                    self._loop.call_soon(self._poll)
+                else:
+                    self._loop.call_later(0.001, self._poll)
+
+    def _drain_channels(self) -> None:
         for ch, handlers in self._chans:
             while True:
                 try:
@@ -212,6 +241,7 @@ class ZenohNode:
                     return
                 if s is None:
                     break
+                self.rx_seen += 1
                 key = str(s.key_expr)
                 parts = key.split("/", 5)
                 handler = handlers.get(parts[3]) if len(parts) == 6 else None
