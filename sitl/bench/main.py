@@ -79,6 +79,7 @@ GROUPS = {
     "sweep": "sitl.bench.sweep",
     "px4_zenoh": "offboard.px4_zenoh.bench",
     "px4_zenoh_link": "sitl.bench.zenoh",
+    "flights": "sitl.bench.flights",
 }
 
 
