@@ -212,6 +212,12 @@ def test_garbage_on_the_plants_topics_is_counted_and_the_plant_keeps_publishing(
             s.put(k, REG.encode("ActuatorMotors", nan))
             s.put(k.rsplit("/", 1)[0] + "/RIHS01_" + "12" * 32, good)
             s.put(REG.key("vehicle_command"), b"\x00\x01\x00\x00garbage")
+            # a command, the same again, then an older one
+            m = REG.new("ActuatorMotors")
+            for tu in (5000, 5000, 1000):
+                m.timestamp_sample = tu
+                m.control[:6] = 0.1
+                s.put(k, REG.encode("ActuatorMotors", m))
             time.sleep(0.8)
             n0 = ap.steps_total, len(ap.events)
             return n0
@@ -222,6 +228,7 @@ def test_garbage_on_the_plants_topics_is_counted_and_the_plant_keeps_publishing(
     assert c.rx_bad_packets == 6          # short x3, wrong encapsulation, truncated, oversize... and the command
     assert c.rx_version_mismatch == 1
     assert c.rx_invalid >= 1              # NaN rotor commands (counted by the autopilot)
+    assert c.rx_duplicate == 1 and c.rx_out_of_order == 1   # counted by the autopilot, as over MAVLink
     assert c.handler_errors == 0 and ep.node.handler_errors == 0
     assert ep._pub["vehicle_odometry"].sent > 100
 
@@ -294,6 +301,40 @@ def test_a_plant_speaking_px4_v1_18_flies_the_same_flight():
     assert b.summary["link"]["app_status"] == "completed"
     assert_same_flight(a.summary, b.summary)
     assert b.summary["link"]["app"]["rx_version_mismatch"] == 0
+
+
+def test_every_built_in_scenario_flies_over_zenoh_like_in_process():
+    cfg = load_config(None, ["telemetry.enabled=false"])
+    # paper-experiment: take-off from the ground, 100 Hz, noisy state; contact-10s: the sweep baseline
+    for name, dur in (("paper-experiment", 3.0), ("contact-10s", 3.0)):
+        sc = load_scenario(name, [f"scenario.duration_s={dur}"])
+        a, b = run_inproc(cfg, sc), run_sim(cfg, sc, "zenoh")
+        assert b.summary["link"]["app_status"] == "completed", name
+        assert_same_flight(a.summary, b.summary)
+
+
+class _AbortAt:
+    def __init__(self, t):
+        self.t, self.app, self.done = t, None, False
+
+    def on_app(self, app):
+        self.app = app
+
+    def on_row(self, rec, i):
+        if rec.t[i] >= self.t and not self.done:
+            self.done = True
+            self.app.request_abort("test: operator abort")
+
+
+def test_an_operator_abort_over_zenoh_backs_off_lands_and_disarms():
+    cfg = load_config(None, ["telemetry.enabled=false"])
+    sc = load_scenario("paper-sim", ["scenario.duration_s=12.0"])
+    ab = _AbortAt(7.0)
+    res, ap, app = asyncio.run(fly_linked(cfg, sc, "zenoh", sinks=[ab], on_app=ab.on_app, plant_settle_s=30.0))
+    assert res.status == "aborted" and "landed and disarmed" in res.message
+    assert not ap.armed and ap.landed and ap.plant.on_ground
+    assert any("mode AUTO_LAND (commanded)" in t for _, t in ap.events)
+    assert not any("offboard setpoints lost" in t for _, t in ap.events)     # commanded, not a failsafe
 
 
 def test_real_time_flight_over_tcp_sessions_completes():
