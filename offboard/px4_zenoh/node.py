@@ -33,7 +33,7 @@ from typing import Callable
 import zenoh
 
 from ..telemetry.zenoh_link import _release, _short, make_config
-from .messages import TOPICS, Attachment, Registry, entity_token, node_token, registry
+from .messages import ATTACHMENT, GID_SIZE, TOPICS, Registry, entity_token, node_token, registry
 
 log = logging.getLogger("hexa.px4_zenoh")
 
@@ -66,7 +66,7 @@ class Publisher:
 
     def put(self, payload: bytes) -> bool:
         self.seq += 1
-        att = Attachment(self.seq, time.time_ns(), self.gid).pack()
+        att = ATTACHMENT.pack(self.seq, time.time_ns(), GID_SIZE, self.gid)     # Attachment(...).pack(), 4 us less
         try:
             self._pub.put(payload, attachment=att)
         except Exception:  # noqa: BLE001 - a closed or congested session never raises into the caller
