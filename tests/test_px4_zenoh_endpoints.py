@@ -122,6 +122,11 @@ def test_rotor_commands_go_out_as_actuator_motors_with_the_state_time_and_nan_be
     # offboard_control_mode (direct actuator) every 100 ms of state time: states 0, 25, 50
     assert len(ocm) == 3 and all(m.direct_actuator and not m.position for m in ocm)
     assert [t for t, _ in sent[:2]] == ["OffboardControlMode", "ActuatorMotors"]
+    # primed before OFFBOARD (no state to answer): offboard_control_mode goes with every command
+    sent.clear()
+    for _ in range(5):
+        link.send_rotors(0, cmd)
+    assert [t for t, _ in sent] == ["OffboardControlMode", "ActuatorMotors"] * 5
 
 
 def test_vehicle_commands_follow_px4s_numbering_and_acks_reach_the_waiting_command(node):

@@ -2,8 +2,9 @@
 
 - codec: encode + decode of each message through rosbags' CDR (the app's
   and the plant's per-message cost), µs median; target <= 20 µs.
-- state-in -> command-out over zenoh on loopback at 250 Hz and the lockstep
-  paper-sim real-time factor: see ``run`` (added with the links).
+- the links (250 Hz real time with the plant in its own process, lockstep
+  paper-sim, side by side with MAVLink): ``sitl.bench.zenoh``, group
+  ``px4_zenoh_link`` (the flight stack imports nothing of the harness).
 """
 from __future__ import annotations
 

@@ -180,7 +180,6 @@ class ZenohAutopilotLink(_Translator, AutopilotLink):
         self.tap = None                    # no raw-link recording over zenoh
         self._ocm_period_us = 1e6 / float(offboard_mode_rate_hz)
         self._last_ocm_us = None
-        self._last_ocm_wall = 0.0
         self._nav_state = -1
         self._pending: dict[int, str] = {}     # VehicleCommand id -> session command awaiting its ACK
         self._x = np.zeros(13)
@@ -274,18 +273,19 @@ class ZenohAutopilotLink(_Translator, AutopilotLink):
 
     def send_rotors(self, time_usec: int, cmd) -> None:
         """offboard_control_mode (direct_actuator) at its rate in the time of the
-        states the commands answer (lockstep: sim time; priming: the wall), then
-        actuator_motors with timestamp_sample = the state's time."""
+        states the commands answer (lockstep: sim time), with every command
+        primed before OFFBOARD (``time_usec`` 0: PX4 wants > 1 s of that stream
+        and a late first sample must not eat the margin), then actuator_motors
+        with timestamp_sample = the state's time."""
         now_us = time.monotonic_ns() // 1000
         if time_usec:
             due = (self._last_ocm_us is None or time_usec - self._last_ocm_us >= self._ocm_period_us
                    or time_usec < self._last_ocm_us)
         else:
-            due = time.monotonic() - self._last_ocm_wall >= self._ocm_period_us * 1e-6
+            due = True
         if due:
             self._ocm.timestamp = now_us
             self._publish(self._pub["offboard_control_mode"], "OffboardControlMode", self._ocm)
-            self._last_ocm_wall = time.monotonic()
             if time_usec:
                 self._last_ocm_us = time_usec
         m = self._motors
