@@ -69,8 +69,17 @@ def fly_main(args: argparse.Namespace) -> int:
             return 2
         confirm = _ask_on_terminal(f"About to take over and ARM the vehicle on {args.connect} to fly "
                                    f"'{sc.name}' ({sc.duration_s:.0f} s). Area clear? [y/N] ")
+    zenoh = args.connect.strip().startswith("zenoh")
     try:
-        ep = open_endpoint(args.connect, APP_SYSID, APP_COMPID, signing_key=key)
+        if zenoh:
+            from offboard.px4_zenoh.link import open_zenoh_link
+            from offboard.px4_zenoh.node import ZenohLinkError
+            try:
+                link = ep = open_zenoh_link(args.connect, cfg, app_ids=(APP_SYSID, APP_COMPID))
+            except ZenohLinkError as e:
+                raise LinkError(str(e)) from None
+        else:
+            ep = open_endpoint(args.connect, APP_SYSID, APP_COMPID, signing_key=key)
     except LinkError as e:
         print(f"hexa fly: {e}", file=sys.stderr)
         return 2
@@ -78,11 +87,12 @@ def fly_main(args: argparse.Namespace) -> int:
     # a real flight leaves a log too (and telemetry for the dashboard);
     # neither may stop it
     from offboard.sinks import close_sinks, make_sinks
-    sinks, info = make_sinks(cfg, sc, "mavlink", True)
+    sinks, info = make_sinks(cfg, sc, "zenoh" if zenoh else "mavlink", True)
     for s in sinks:
         if getattr(s, "tlog", None) is not None:
             ep.tap = s.tlog.write
-    link = MavlinkAutopilotLink(ep)
+    if not zenoh:
+        link = MavlinkAutopilotLink(ep)
 
     async def main() -> AppResult:
         app = OffboardApp(cfg, sc, link, confirm=confirm, sinks=sinks)
