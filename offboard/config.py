@@ -64,6 +64,12 @@ def both(*checks):
     return chk
 
 
+def zenoh_endpoints(v):
+    from .argtypes import ENDPOINT_FORM
+    bad = [e for e in v if not isinstance(e, str) or not ENDPOINT_FORM.match(e)]
+    return f"{bad[0]!r} is not a zenoh endpoint <protocol>/<address> (e.g. tcp/127.0.0.1:7447)" if bad else None
+
+
 def one_of(*choices):
     def chk(v):
         return None if v in choices else f"must be one of {', '.join(map(repr, choices))}"
@@ -178,8 +184,8 @@ class TelemetryConfig:
     enabled: bool = _f(True, "", "publish telemetry over zenoh")
     vehicle_id: str = _f("hexa1", "", "key prefix hexa/<vehicle_id>/...")
     mode: str = _f("peer", "", "zenoh mode", one_of("peer", "client"))
-    listen: list = _fl(["tcp/127.0.0.1:7447"], "", "zenoh listen endpoints")
-    connect: list = _fl([], "", "zenoh endpoints to connect to (a router in client mode)")
+    listen: list = _fl(["tcp/127.0.0.1:7447"], "", "zenoh listen endpoints", zenoh_endpoints)
+    connect: list = _fl([], "", "zenoh endpoints to connect to (a router in client mode)", zenoh_endpoints)
     multicast_scouting: bool = _f(False, "", "zenoh multicast scouting")
     max_rate_hz: float = _f(50.0, "Hz", "per-topic publish rate limit", positive)
 
@@ -205,6 +211,17 @@ class SafetyConfig:
 
 
 @dataclass(frozen=True)
+class Px4ZenohConfig:
+    """PX4 v1.17+ over its zenoh bridge (offboard/px4_zenoh/README.md)."""
+    domain_id: int = _f(0, "", "ZENOH_DOMAIN_ID of the PX4 (key prefix <domain>/fmu/...)", lambda v: None if 0 <= v <= 232 else "must be in 0..232")
+    mode: str = _f("client", "", "zenoh mode of the app: client (to a router or the plant) or peer", one_of("peer", "client"))
+    offboard_mode_rate_hz: float = _f(10.0, "Hz", "offboard_control_mode rate, in state time (PX4 needs >= 2 Hz)", lambda v: None if v >= 2 else "must be >= 2 (PX4's offboard rule)")
+    listen: list = _fl(["tcp/127.0.0.1:7447"], "", "endpoints the plant listens on (hexa plant --bridge zenoh)")
+    px4_release: str = _f("main-8765275b", "", "PX4 release whose message definitions the plant speaks "
+                          "(the app decodes every known one)", one_of("main-8765275b", "v1.17", "v1.18"))
+
+
+@dataclass(frozen=True)
 class Config:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
@@ -216,6 +233,7 @@ class Config:
     log: LogConfig = field(default_factory=LogConfig)
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    px4_zenoh: Px4ZenohConfig = field(default_factory=Px4ZenohConfig)
 
 
 # ---------------------------------------------------------------------------
@@ -363,6 +381,10 @@ def read_toml(path: str | Path) -> dict:
         raise ConfigError(f"{p}: no such file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML ({e})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not a text file (expected TOML)") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: is a folder, expected a TOML file") from None
     except OSError as e:
         raise ConfigError(f"{p}: cannot read ({e.strerror})") from None
 

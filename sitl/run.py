@@ -7,6 +7,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+from offboard.argtypes import writable_dir, writable_file
 from offboard.cli import add_config_args, load_inputs
 from offboard.config import Config, ConfigError
 from offboard.errors import CommandFailed
@@ -23,7 +24,7 @@ class FlightFailed(CommandFailed):
 
 def fly_simulation(cfg: Config, sc: Scenario, *, transport: str = "udp", realtime: bool = False,
                    quiet: bool = False, signing_key: bytes | None = None) -> dict:
-    sinks, info = make_sinks(cfg, sc, transport, realtime)
+    sinks, info = make_sinks(cfg, sc, transport, realtime, quiet)
     summary = None
     try:
         if transport == "inproc":
@@ -46,7 +47,7 @@ def fly_simulation(cfg: Config, sc: Scenario, *, transport: str = "udp", realtim
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
     """The flags of `hexa sim`."""
     add_config_args(p)
-    p.add_argument("--transport", choices=["inproc", "udp", "serial"], default="udp",
+    p.add_argument("--transport", choices=["inproc", "udp", "serial", "zenoh"], default="udp",
                    help="how the app reaches the plant (default: %(default)s, real MAVLink on loopback)")
     p.add_argument("--realtime", action="store_true", help="run on the wall clock (default: lockstep, as fast as the CPU allows)")
     p.add_argument("--no-tank", action="store_true", help="disable the energy tank (the paper's Fig. 4a)")
@@ -69,6 +70,11 @@ def sim_main(args) -> int:
         cfg = dataclasses.replace(cfg, log=dataclasses.replace(cfg.log, enabled=False))
     if args.no_telemetry:
         cfg = dataclasses.replace(cfg, telemetry=dataclasses.replace(cfg.telemetry, enabled=False))
+    # every output is checked before take-off, not after the flight
+    if cfg.log.enabled:
+        writable_dir(cfg.log.dir, "--log-dir" if args.log_dir is not None else "log.dir")
+    if args.json:
+        writable_file(args.json, "--json")
     key = None
     if args.signing_key:
         from offboard.mavlink.links import LinkError, load_signing_key

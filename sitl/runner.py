@@ -16,9 +16,9 @@ import logging
 import signal
 import sys
 
-from offboard.config import ConfigError, load_config
+from offboard.config import ConfigError
 from offboard.mavlink.links import LinkError, UdpTransport, load_signing_key, open_serial, parse_url
-from offboard.mission import load_scenario
+from offboard.mission import load_flight
 
 from .autopilot import Autopilot
 
@@ -46,16 +46,13 @@ def add_plant_arguments(p: argparse.ArgumentParser, config_args: bool = True) ->
     p.add_argument("--gcs-listen-port", type=int, default=18570, help="UDP port the plant listens on for the GCS")
     p.add_argument("--serial", default=None, metavar="DEVICE[:BAUD]",
                    help="serve the offboard link on a serial device instead of UDP")
+    p.add_argument("--bridge", choices=["mavlink", "zenoh"], default="mavlink",
+                   help="offboard link: MAVLink (PX4 <= 1.13) or PX4's zenoh bridge (PX4 >= 1.17), listening on "
+                        "px4_zenoh.listen (default tcp/127.0.0.1:7447); the GCS link stays MAVLink")
     return p
 
 
 add_arguments = add_plant_arguments
-
-
-def split_sets(sets) -> tuple[list[str], list[str]]:
-    """``--set`` values: scenario.* ones for the scenario, the rest for the config."""
-    sc = [s for s in sets if s.strip().startswith("scenario.")]
-    return [s for s in sets if s not in sc], sc
 
 
 def _udp(listen_port: int, remote_port: int) -> UdpTransport:
@@ -87,13 +84,22 @@ def plant_main(args: argparse.Namespace) -> int:
     """``hexa plant``: returns the exit code."""
     logging.basicConfig(level=logging.INFO, format="%(message)s")
     try:
-        cfg_sets, sc_sets = split_sets(getattr(args, "set", []) or [])
-        cfg = load_config(getattr(args, "config", None), cfg_sets)
-        sc = load_scenario(getattr(args, "scenario", None) or "paper-sim", sc_sets)
+        cfg, sc = load_flight(getattr(args, "config", None), getattr(args, "set", []) or [],
+                              getattr(args, "scenario", None) or "paper-sim")
         key = load_signing_key(args.signing_key) if getattr(args, "signing_key", None) else None
         ap = Autopilot(cfg, sc, lockstep=bool(getattr(args, "lockstep", False)), seed=getattr(args, "seed", None),
                        signing_key=key)
-        if getattr(args, "serial", None):
+        if getattr(args, "bridge", "mavlink") == "zenoh":
+            from offboard.px4_zenoh.node import ZenohLinkError
+            from .zenoh_bridge import add_zenoh_bridge
+            try:
+                zb = add_zenoh_bridge(ap, listen=cfg.px4_zenoh.listen, domain=cfg.px4_zenoh.domain_id,
+                                      release=cfg.px4_zenoh.px4_release)
+            except ZenohLinkError as e:
+                raise LinkError(str(e)) from None
+            where = f"PX4 zenoh bridge, domain {cfg.px4_zenoh.domain_id}, listening on {', '.join(cfg.px4_zenoh.listen)}"
+            del zb
+        elif getattr(args, "serial", None):
             spec = parse_url("serial:" + args.serial)
             ap.add_link(open_serial(spec.device, spec.baud), "onboard", name=str(spec))
             where = str(spec)
@@ -125,6 +131,9 @@ def plant_main(args: argparse.Namespace) -> int:
         asyncio.run(main())
     except KeyboardInterrupt:
         pass
+    finally:
+        for ep in ap.endpoints:     # a Ctrl-C before the loop ran: a zenoh session left open hangs the exit
+            ep.close()
     n = ap.answered_in_time + ap.answered_late
     print(f"hexa plant: stopped after {ap.steps_total} physics steps; {ap.answered_in_time} of {n} offboard "
           f"periods answered in time, {ap.overruns} real-time overruns")

@@ -10,9 +10,9 @@ import sys
 
 import numpy as np
 
-from offboard.config import ConfigError, load_config
+from offboard.config import ConfigError
 from offboard.mavlink.links import LinkError, load_signing_key, open_endpoint
-from offboard.mission import load_scenario
+from offboard.mission import load_flight
 
 from .mavlink_link import APP_COMPID, APP_SYSID, MavlinkAutopilotLink
 from .session import EXIT_CODES, AppResult, OffboardApp
@@ -53,14 +53,11 @@ def fly_main(args: argparse.Namespace) -> int:
         print("hexa fly: --scenario is required (a built-in name or a TOML file)", file=sys.stderr)
         return 2
     try:
-        sets = getattr(args, "set", []) or []
-        sc_sets = [s for s in sets if s.strip().startswith("scenario.")]
-        cfg = load_config(getattr(args, "config", None), [s for s in sets if s not in sc_sets])
+        cfg, sc = load_flight(getattr(args, "config", None), getattr(args, "set", []) or [], args.scenario)
         if getattr(args, "signing_key", None):
             key = load_signing_key(args.signing_key)
         else:
             key = load_signing_key(cfg.link.signing_key) if cfg.link.signing_key else None
-        sc = load_scenario(args.scenario, sc_sets)
     except (ConfigError, LinkError) as e:
         print(f"hexa fly: {e}", file=sys.stderr)
         return 2
@@ -72,8 +69,17 @@ def fly_main(args: argparse.Namespace) -> int:
             return 2
         confirm = _ask_on_terminal(f"About to take over and ARM the vehicle on {args.connect} to fly "
                                    f"'{sc.name}' ({sc.duration_s:.0f} s). Area clear? [y/N] ")
+    zenoh = args.connect.strip().startswith("zenoh")
     try:
-        ep = open_endpoint(args.connect, APP_SYSID, APP_COMPID, signing_key=key)
+        if zenoh:
+            from offboard.px4_zenoh.link import open_zenoh_link
+            from offboard.px4_zenoh.node import ZenohLinkError
+            try:
+                link = ep = open_zenoh_link(args.connect, cfg, app_ids=(APP_SYSID, APP_COMPID))
+            except ZenohLinkError as e:
+                raise LinkError(str(e)) from None
+        else:
+            ep = open_endpoint(args.connect, APP_SYSID, APP_COMPID, signing_key=key)
     except LinkError as e:
         print(f"hexa fly: {e}", file=sys.stderr)
         return 2
@@ -81,11 +87,12 @@ def fly_main(args: argparse.Namespace) -> int:
     # a real flight leaves a log too (and telemetry for the dashboard);
     # neither may stop it
     from offboard.sinks import close_sinks, make_sinks
-    sinks, info = make_sinks(cfg, sc, "mavlink", True)
+    sinks, info = make_sinks(cfg, sc, "zenoh" if zenoh else "mavlink", True)
     for s in sinks:
         if getattr(s, "tlog", None) is not None:
             ep.tap = s.tlog.write
-    link = MavlinkAutopilotLink(ep)
+    if not zenoh:
+        link = MavlinkAutopilotLink(ep)
 
     async def main() -> AppResult:
         app = OffboardApp(cfg, sc, link, confirm=confirm, sinks=sinks)

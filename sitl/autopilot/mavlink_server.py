@@ -103,13 +103,18 @@ class MavlinkServer:
 
     # ------------------------------------------------------------------
     def add_link(self, transport: Transport, kind: str = "onboard", name: str | None = None) -> MavlinkEndpoint:
+        ep = MavlinkEndpoint(transport, SYSID, COMPID, signing_key=self.signing_key, name=name,
+                             link_id=len(self.links))
+        return self.add_endpoint(ep, kind)
+
+    def add_endpoint(self, ep, kind: str = "onboard"):
+        """Serve an endpoint that speaks in MAVLink messages (``send``,
+        ``on_message``, ``counters``, ``warn``, ``attach``, ``close``): a
+        MavlinkEndpoint, or a bridge that translates (``sitl.zenoh_bridge``)."""
         if kind not in streams.DEFAULT_STREAMS:
             raise ValueError(f"link kind {kind!r}: expected onboard or gcs")
-        ls = _LinkState(None, kind)
-        ep = MavlinkEndpoint(transport, SYSID, COMPID, signing_key=self.signing_key,
-                             on_message=lambda m, ls=ls: self._on_message(ls, m), name=name,
-                             link_id=len(self.links))
-        ls.ep = ep
+        ls = _LinkState(ep, kind)
+        ep.on_message = lambda m, ls=ls: self._on_message(ls, m)
         for msgid, hz in streams.DEFAULT_STREAMS[kind].items():
             ls.interval_us[msgid] = self.ap.Ts * 1e6 if hz is None else 1e6 / hz
         ls.interval_us[mav.MAVLINK_MSG_ID_HEARTBEAT] = 1e6
@@ -130,7 +135,10 @@ class MavlinkServer:
 
     def _attach_one(self, ls: _LinkState) -> None:
         gcs = ls.kind == "gcs"
-        ls.ep.attach(self._loop, reader=not gcs)
+        if gcs:
+            ls.ep.attach(self._loop, reader=False)
+        else:
+            ls.ep.attach(self._loop)
         if gcs and self._gcs_task is None:
             self._gcs_task = self._loop.create_task(self._serve_gcs())
 
@@ -259,7 +267,8 @@ class MavlinkServer:
                 ls.ep.warn("invalid command", "rotor controls %s outside [0, 1] or not finite: ignored",
                            [round(v, 3) for v in ctl[:6]])
                 return
-            what = ap.actuator_command(ctl[:6], m.time_usec)
+            # over zenoh only offboard_control_mode keeps the stream alive (PX4)
+            what = ap.actuator_command(ctl[:6], m.time_usec, keeps_offboard_alive=getattr(m, "keeps_offboard_alive", True))
             if what == "duplicate":
                 c.rx_duplicate += 1
             elif what == "out of order":

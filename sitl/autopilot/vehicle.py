@@ -124,6 +124,11 @@ class Autopilot:
         served first, at high rate; "gcs": a ground station's)."""
         return self.server.add_link(transport, kind, name)
 
+    def add_endpoint(self, ep, kind: str = "onboard"):
+        """Serve an endpoint that speaks in MAVLink messages (a bridge, e.g.
+        ``sitl.zenoh_bridge``) as one more link."""
+        return self.server.add_endpoint(ep, kind)
+
     @property
     def endpoints(self):
         return self.server.endpoints
@@ -200,7 +205,12 @@ class Autopilot:
     def setpoint(self, kind: int) -> None:
         self.commander.note_setpoint(kind, self.now_us())
 
-    def actuator_command(self, controls6, time_usec: int) -> str:
+    def offboard_control_mode(self, kind: int = SP_ACTUATOR) -> None:
+        """PX4's offboard_control_mode heartbeat (zenoh bridge): the setpoint
+        stream is alive, of this kind."""
+        self.setpoint(kind)
+
+    def actuator_command(self, controls6, time_usec: int, keeps_offboard_alive: bool = True) -> str:
         """Rotor commands in [0, 1] (checked by the front end); in lockstep the
         one that answers the last published state steps the physics."""
         tu = int(time_usec)
@@ -212,7 +222,10 @@ class Autopilot:
         self._cmd[:] = controls6
         if tu:
             self._cmd_time_us = tu
-        self.setpoint(SP_ACTUATOR)
+        if keeps_offboard_alive:
+            self.setpoint(SP_ACTUATOR)
+        else:
+            self.commander.sp_kind = SP_ACTUATOR
         if self.lockstep and self.running and tu == self.last_state_us and self.commander.actuator_driven():
             self._answered = True
             self._last_answered_wall = time.monotonic()

@@ -13,6 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from offboard.argtypes import writable_file
+from offboard.errors import ConfigError
+
 
 def bench_controller(n: int = 20000) -> dict:
     """One controller step (spring, damper, observer, tracking, tank and
@@ -74,6 +77,9 @@ GROUPS = {
     "telemetry": "offboard.telemetry.bench",
     "link": "sitl.bench.link",
     "sweep": "sitl.bench.sweep",
+    "px4_zenoh": "offboard.px4_zenoh.bench",
+    "px4_zenoh_link": "sitl.bench.zenoh",
+    "flights": "sitl.bench.flights",
 }
 
 
@@ -85,6 +91,11 @@ def add_arguments(p) -> None:
 
 def bench_main(args) -> int:
     only = set(getattr(args, "only", None) or [])
+    unknown = sorted(only - set(GROUPS))
+    if unknown:
+        raise ConfigError(f"--only {', '.join(unknown)}: no such benchmark group ({', '.join(GROUPS)})")
+    if getattr(args, "json", None):
+        writable_file(args.json, "--json")
     results = {}
     for name, fn in GROUPS.items():
         if only and name not in only:
