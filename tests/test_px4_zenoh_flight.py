@@ -89,17 +89,19 @@ def _fly_cut(only=None, duration=10.0, t_cut=7.0):
 
 
 def _assert_px4_failsafe(res, ap, cut, cfg):
+    """PX4's offboard-loss failsafe (sitl/autopilot/commander.py): at COM_OF_LOSS_T,
+    COM_OBL_RC_ACT's action (default Position, without RC: Return), landed, disarmed."""
     t_run0 = ap._run_start_us * 1e-6
-    lost = [t for t, text in ap.events if "offboard setpoints lost" in text]
+    lost = [t for t, text in ap.events if text.startswith("Failsafe activated")]
     assert len(lost) == 1
     assert cut.t_last < lost[0] - t_run0 <= cut.t_last + cfg.link.offboard_timeout_s + 2 * ap.Ts
     texts = [t for _, t in ap.events]
-    i_hold = next(i for i, t in enumerate(texts) if "mode AUTO_LOITER" in t)
-    i_land = next(i for i, t in enumerate(texts) if "mode AUTO_LAND" in t)
-    i_disarm = next(i for i, t in enumerate(texts) if t.startswith("disarmed"))
-    assert i_hold < i_land < i_disarm
+    i_fs = next(i for i, t in enumerate(texts) if t.startswith("mode AUTO_RTL (failsafe)"))
+    i_landed = next(i for i, t in enumerate(texts) if t == "Landing detected")
+    i_disarm = next(i for i, t in enumerate(texts) if t.startswith("Disarmed"))
+    assert i_fs < i_landed < i_disarm
     assert not ap.armed and ap.landed and ap.plant.on_ground
-    assert res.status == "failsafe" and "left OFFBOARD" in res.message and "AUTO_LOITER" in res.message
+    assert res.status == "failsafe" and "left OFFBOARD" in res.message and "AUTO_RTL" in res.message
 
 
 def test_losing_the_app_mid_contact_over_zenoh_hands_over_to_the_failsafe():
