@@ -40,13 +40,13 @@ from pymavlink.dialects.v20 import common as mav
 
 from .airframe import thrust_to_command
 from .config import ConfigError, load_config
-from .control.controller import O_CMD, R_DIR, R_FCMD, R_PC, R_RC, R_SIZE, R_TRACK
+from .control.records import MEASURED, REFERENCE, assign as assign_record, new as new_record
 from .flight import FlightComputer, FlightRecord
 from .geometry import quat_is_valid, quat_to_rot
 from .mavlink.codec import PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, checked_state_from_odometry, px4_mode_name
 from .mavlink.links import LinkError, MavlinkEndpoint, load_signing_key, open_endpoint
 from .mission import Scenario, load_scenario
-from .sim import TR_SIZE, complete_truth, effective_config
+from .sim import TRUTH, complete_truth, effective_config
 
 log = logging.getLogger("hexa.app")
 
@@ -92,7 +92,7 @@ class OffboardApp:
         self.Ts = self.fc.Ts
         self.Ts_us = self.Ts * 1e6
         self.n_flight = int(round(scenario.duration_s / self.Ts))
-        self.rec = FlightRecord(TR_SIZE, capacity=self.n_flight + int(exit_hold_s / self.Ts) + 64)
+        self.rec = FlightRecord(TRUTH, capacity=self.n_flight + int(exit_hold_s / self.Ts) + 64)
         n_per = cfg.link.state_timeout_periods
         self.max_gap_us = n_per * self.Ts_us
         self.state_timeout_s = state_timeout_s if state_timeout_s is not None else n_per * self.Ts
@@ -107,8 +107,8 @@ class OffboardApp:
         self.armed = False
         self.custom_mode = 0
         self.landed_state = mav.MAV_LANDED_STATE_UNDEFINED
-        self.x = np.zeros(13)
-        self._x_new = np.zeros(13)
+        self.x = new_record(MEASURED)        # the latest fused state
+        self._x_new = new_record(MEASURED)
         self.have_state = False
         self._last_tu = -1
         self._last_state_wall = 0.0
@@ -122,7 +122,7 @@ class OffboardApp:
         self.commanding = False
         self._t0_us = None
         self._exit_k0 = None
-        self._exit_ref = np.zeros(R_SIZE)
+        self._exit_ref = new_record(REFERENCE)
         self._exit_reason = ""
         self._land_requested = False
         self._abort = 0
@@ -302,7 +302,7 @@ class OffboardApp:
                 self._request_land()
         # -- the command goes out first --------------------------------
         act, buf = self._act, self._cmd_buf
-        buf[0:6] = out[O_CMD:O_CMD + 6].tolist()
+        buf[0:6] = out["rotors"]["command"].tolist()
         act.time_usec = tu
         act.controls = buf
         self.ep.send(act)
@@ -333,21 +333,20 @@ class OffboardApp:
         self._t0_us = None
         self._event("armed in OFFBOARD: the flight starts with the next state")
 
-    def _begin_exit(self, k: int, x: np.ndarray) -> None:
+    def _begin_exit(self, k: int, x) -> None:
         """Tracking off; the command frame where the end-effector is now,
         backed away from the surface; the controller keeps the vehicle there."""
         self.stage = "exit"
         self._exit_k0 = k
         ref = self._exit_ref
-        ref[:] = self.fc.ref
+        assign_record(ref, self.fc.ref)
         _, RC = self.fc.controller.command_frame
-        R = quat_to_rot(x[3:7])
-        pE = x[0:3] + R @ self.fc.controller.r_tip
-        d = ref[R_DIR:R_DIR + 3]
-        ref[R_PC:R_PC + 3] = pE - self.backoff_m * d
-        ref[R_RC:R_RC + 9] = RC.reshape(9)
-        ref[R_FCMD] = 0.0
-        ref[R_TRACK] = 0.0
+        R = quat_to_rot(x["q"])
+        pE = x["position"] + R @ self.fc.controller.model["r_tip"]
+        ref["command_position"] = pE - self.backoff_m * ref["direction"]
+        ref["command_rotation"] = RC
+        ref["force_cmd_N"] = 0.0
+        ref["tracking"] = 0.0
         why = self._exit_reason or "scenario complete"
         self._event(f"{why} at t = {k * self.Ts:.3f} s: tracking off, holding {self.backoff_m:.2f} m back "
                     f"for {self.exit_hold_periods * self.Ts:.1f} s, then landing")
@@ -426,7 +425,7 @@ class OffboardApp:
         lam_hover = np.empty(6)
         act = mav.MAVLink_set_actuator_control_target_message(0, 0, self.target[0], self.target[1], [0.0] * 8)
         while self._priming:
-            R = quat_to_rot(self.x[3:7]) if self.have_state else np.eye(3)
+            R = quat_to_rot(self.x["q"]) if self.have_state else np.eye(3)
             W = np.zeros(6)
             W[3:] = R.T @ np.array([0.0, 0.0, -self.cfg.vehicle.mass_kg * self.cfg.vehicle.gravity_m_s2])
             lam_hover, _ = a.allocate(W)
@@ -516,10 +515,11 @@ class OffboardApp:
         if time.monotonic() - self._last_state_wall > 0.5:
             raise Refused("the estimator stopped: no ODOMETRY for > 0.5 s")
         x = self.x
-        if not np.all(np.isfinite(x)) or np.max(np.abs(x[0:3])) > 1e4:
+        finite = all(np.all(np.isfinite(x[name])) for name in MEASURED.names)
+        if not finite or np.max(np.abs(x["position"])) > 1e4:
             raise Refused("the estimate is not finite or not local (|position| > 10 km)")
-        R = quat_to_rot(x[3:7])
-        pE = x[0:3] + R @ self.fc.controller.r_tip
+        R = quat_to_rot(x["q"])
+        pE = x["position"] + R @ self.fc.controller.model["r_tip"]
         pC = np.asarray(self.sc.phases[0].command_position_m, float)
         off = float(np.linalg.norm(pE - pC))
         if off > 1.0:

@@ -20,13 +20,14 @@ def bench_controller(n: int = 20000) -> dict:
     from .config import Config
     from .mission import Mission, load_scenario
     from .control.controller import Controller
+    from .control.records import MEASURED, new
     cfg = Config()
     sc = load_scenario("paper-sim")
     ctl = Controller(cfg)
     mis = Mission(sc)
-    x = np.zeros(13)
-    x[0:3] = [0.43, 0.0, -1.626]
-    x[3:7] = [0.985, 0.0, -0.173, 0.0]
+    x = new(MEASURED)
+    x["position"] = [0.43, 0.0, -1.626]
+    x["q"] = [0.985, 0.0, -0.173, 0.0]
     ref = mis.reference(10.0)
     for _ in range(200):
         ctl.step(x, ref)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import ConfigError, VehicleConfig, _f, _fl, apply_set, build, length, non_negative, positive, read_toml
-from .control.controller import R_DIR, R_FCMD, R_PC, R_RC, R_SIZE, R_TARE, R_TRACK
+from .control.records import REFERENCE, new as new_record
 from .geometry import euler_to_rot
 
 
@@ -154,7 +154,7 @@ def walls_array(sc: Scenario) -> np.ndarray:
 
 
 class Mission:
-    """Scenario + time -> reference vector for the controller (called once per
+    """Scenario + time -> REFERENCE record for the controller (called once per
     control period: per-phase constants are precomputed)."""
 
     def __init__(self, sc: Scenario):
@@ -162,9 +162,9 @@ class Mission:
         self.phases = sc.phases
         self.t0 = [p.t0_s for p in sc.phases]
         self.pos = [np.asarray(p.command_position_m, float) for p in sc.phases]
-        self.rot9 = [euler_to_rot(*np.radians(p.command_rpy_deg)).reshape(9) for p in sc.phases]
+        self.rot = [euler_to_rot(*np.radians(p.command_rpy_deg)) for p in sc.phases]
         self.dirs = [np.asarray(p.direction, float) / np.linalg.norm(p.direction) for p in sc.phases]
-        self.ref = np.zeros(R_SIZE)
+        self.ref = new_record(REFERENCE)
         self._pos = np.zeros(3)
 
     def phase_index(self, t: float) -> int:
@@ -184,19 +184,21 @@ class Mission:
             f += ph.force_amp_N * math.sin(2 * math.pi * ph.force_freq_hz * tr)
         return f
 
-    def reference(self, t: float) -> np.ndarray:
+    def reference(self, t: float, out=None):
+        """The REFERENCE record at flight time t, written into ``out`` (default:
+        this mission's own record, overwritten by the next call)."""
         i = self.phase_index(t)
         ph = self.phases[i]
-        r = self.ref
+        r = self.ref if out is None else out
         if ph.ramp_s > 0 and i > 0 and t - ph.t0_s < ph.ramp_s:
             s = (t - ph.t0_s) / ph.ramp_s
             p0, p1 = self.pos[i - 1], self.pos[i]
-            r[R_PC:R_PC + 3] = p0 + s * (p1 - p0)
+            r["command_position"] = p0 + s * (p1 - p0)
         else:
-            r[R_PC:R_PC + 3] = self.pos[i]
-        r[R_RC:R_RC + 9] = self.rot9[i]
-        r[R_FCMD] = self.force(i, t) if ph.tracking else 0.0
-        r[R_DIR:R_DIR + 3] = self.dirs[i]
-        r[R_TRACK] = 1.0 if ph.tracking else 0.0
-        r[R_TARE] = 1.0 if ph.tare else 0.0
+            r["command_position"] = self.pos[i]
+        r["command_rotation"] = self.rot[i]
+        r["force_cmd_N"] = self.force(i, t) if ph.tracking else 0.0
+        r["direction"] = self.dirs[i]
+        r["tracking"] = 1.0 if ph.tracking else 0.0
+        r["tare"] = 1.0 if ph.tare else 0.0
         return r

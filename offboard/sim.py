@@ -13,19 +13,16 @@ import numpy as np
 
 from sitl.physics.sensors import FusedStateSensor
 from sitl.physics.vehicle import Q_LAM_MAX, Plant
-from flight_logs.summary import Series, summarize
+from flight_logs.summary import summarize
 
 from .config import Config, VehicleConfig, build, config_from_dict, deep_merge, to_dict
-from .control.controller import O_ET, O_FEST, O_SAT, R_FCMD, R_TRACK
-from .flight import FlightComputer, FlightRecord
+from .flight import FlightComputer, FlightRecord, series_from_record  # noqa: F401 - re-exported
 from .geometry import euler_to_rot
 from .mission import Scenario, walls_array
 
-# truth columns recorded beside the controller's view (the controller never
-# reads them): the layout lives with the compiled loop
-from .sim_fast import (TR_EENV, TR_FN, TR_HSPR, TR_KE, TR_LAM, TR_PENV, TR_POS, TR_QUAT,  # noqa: E402,F401
-                       TR_SIZE, TR_STORAGE, TR_VEL, TR_W, controller_truth_into, fly_periods,
-                       plant_truth_into)
+# the truth row recorded beside the controller's view (the controller never
+# reads it): its record lives with the compiled loop
+from .sim_fast import TRUTH, controller_truth_0d, fly_periods, plant_truth_0d  # noqa: E402,F401
 
 
 def effective_config(cfg: Config, sc: Scenario) -> Config:
@@ -59,7 +56,7 @@ def make_plant(cfg: Config, sc: Scenario, true_vehicle=None) -> Plant:
 
 
 class TruthProbe:
-    """Reads the plant's truth each period into a TR_* row.
+    """Reads the plant's truth each period into a TRUTH record.
 
     Two halves, so that the MAVLink plant (which has no controller) and the
     app (which has no plant) can each fill theirs: ``sample_plant`` (the
@@ -70,7 +67,7 @@ class TruthProbe:
     def __init__(self, plant: Plant, fc: FlightComputer | None, sc: Scenario, model_mass: float):
         self.plant = plant
         self.fc = fc
-        self.row = np.zeros(TR_SIZE)
+        self.row = np.zeros((), TRUTH)
         self.wall_n = None
         if sc.walls:
             n = np.asarray(sc.walls[sc.contact_wall].normal, float)
@@ -81,32 +78,20 @@ class TruthProbe:
         self.e_grav = 0.0
         self.z0 = float(plant.pos[2])
 
-    def sample_plant(self, r: np.ndarray | None = None) -> np.ndarray:
+    def sample_plant(self, r=None):
         pl = self.plant
         r = self.row if r is None else r
-        plant_truth_into(pl.ps, pl.truth, pl.mass, pl.J, self.dm_g, self.z0, r)
+        plant_truth_0d(pl.ps, pl.truth, pl.mass, pl.J, self.dm_g, self.z0, r)
         return r
 
-    def sample(self) -> np.ndarray:
+    def sample(self):
         return complete_truth(self.sample_plant(), self.fc.controller)
 
 
-def complete_truth(r: np.ndarray, ctl) -> np.ndarray:
+def complete_truth(r, ctl):
     """The controller's half of a truth row (right after its step)."""
-    controller_truth_into(r, ctl.state, ctl.out, ctl.r_tip, ctl.Kt, ctl.Go, ctl.tank_enabled,
-                          ctl.topology == "paper")
+    controller_truth_0d(r, ctl.state, ctl.out, ctl.model, ctl.tank_enabled, ctl.topology == "paper")
     return r
-
-
-def series_from_record(rec: FlightRecord, phase_names, tank_enabled, n: int | None = None) -> Series:
-    """The summary's series from the first ``n`` rows (default: all)."""
-    n = rec.n if n is None else min(n, rec.n)
-    out, ref, tr = rec.view("out")[:n], rec.view("ref")[:n], rec.view("truth")[:n]
-    track = ref[:, R_TRACK] > 0.5
-    return Series(t=rec.view("t")[:n], phase=rec.view("phase")[:n], phase_names=list(phase_names),
-                  tracking=track, f_cmd=np.where(track, ref[:, R_FCMD], 0.0), f_true=tr[:, TR_FN],
-                  f_est=out[:, O_FEST], storage=tr[:, TR_STORAGE], env_energy=tr[:, TR_EENV],
-                  tank=out[:, O_ET], sat=out[:, O_SAT])
 
 
 def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: int | None = None,
@@ -120,16 +105,15 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
     sensor = FusedStateSensor(cfg.sensor, fc.controller.rate_hz, cfg.sim.seed if seed is None else seed)
     probe = TruthProbe(plant, fc, sc, cfg.vehicle.mass_kg)
     n = int(round(sc.duration_s / Ts))
-    rec = FlightRecord(TR_SIZE, capacity=n + 1)
+    rec = FlightRecord(TRUTH, capacity=n + 1)
     # the whole flight's references and noise draws up front (the mission is a
     # function of time; the sensor draws 12 normals per period when on)
     mis = fc.mission
-    refs = np.empty((n, rec.ref.shape[1]))
     for k in range(n):
-        refs[k] = mis.reference(k * Ts)
+        mis.reference(k * Ts, rec.ref[k])
         rec.phase[k] = mis.phase_index(k * Ts)
     noise = sensor.rng.standard_normal((n, 12)) if cfg.sensor.enabled else np.zeros((n, 12))
-    ctl, af = fc.controller, fc.controller.airframe
+    ctl = fc.controller
     n_sub = max(1, int(round(Ts / plant.h)))
     # chunks of compiled periods; the sinks see every new row in between
     chunk = 1 if realtime else (max(1, int(round(0.1 / Ts))) if sinks else n)
@@ -137,12 +121,11 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
     k = 0
     while k < n:
         k1 = min(n, k + chunk)
-        fly_periods(k, k1, Ts, n_sub, ctl.state, ctl.sp, ctl.J, ctl.r_tip, ctl.Kt, ctl.Go, ctl.Kd, ctl.Ko,
-                    af.M, af.M_inv, af.weights, ctl.tank_enabled, ctl.topology == "paper",
+        fly_periods(k, k1, Ts, n_sub, ctl.state, ctl.params, ctl.model, ctl.tank_enabled, ctl.topology == "paper",
                     sensor.state, sensor.params, noise,
                     plant.ps, plant.q, plant.J, plant.J_inv, plant.M, plant.r_tip, plant.feet, plant.walls,
                     plant.truth, plant.q[Q_LAM_MAX], plant.curve_k, probe.dm_g, probe.z0,
-                    refs, rec.t, rec.x, rec.ref, rec.out, rec.truth)
+                    rec.t, rec.meas, rec.ref, rec.out, rec.truth)
         for i in range(k, k1):
             rec.n = i + 1
             for s in sinks:
@@ -160,6 +143,6 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
     meta = {"scenario": sc.name, "transport": "inproc", "lockstep": not realtime,
             "sim_time_s": n * Ts, "wall_time_s": wall, "real_time_factor": n * Ts / wall if wall > 0 else None,
             "control_rate_hz": fc.controller.rate_hz, "tank_topology": cfg.tank.topology}
-    summary = summarize(series_from_record(rec, [p.name for p in sc.phases], cfg.tank.enabled),
+    summary = summarize(series_from_record(rec, [p.name for p in sc.phases]),
                         tank_enabled=cfg.tank.enabled, meta=meta)
     return SimResult(summary, rec, cfg, sc)

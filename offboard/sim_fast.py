@@ -19,88 +19,120 @@ from sitl.physics.vehicle import Q_MASS, T_FN, T_PENV, X_EENV, X_LAM, X_P, X_R, 
 
 from ._jit import njit
 from .airframe import command_to_thrust
-from .control.controller import O_CMD, O_ET, O_HOBS, S_PC, S_RC, controller_step
+from .control.controller import controller_step
+from .control.records import F4, F8
 from .control.spring import spring_energy
 from .geometry import mtv, mv, quat_to_rot, rot_to_quat
 from .mavlink.codec import decode_odometry, encode_odometry
 
-# truth row layout (the controller never reads these)
-TR_POS, TR_VEL, TR_QUAT, TR_W = 0, 3, 6, 10
-TR_FN = 13          # wall normal force along the contact normal, N
-TR_PENV = 14        # power the environment delivers, W
-TR_EENV = 15        # its integral, J
-TR_KE = 16          # true kinetic energy, J
-TR_HSPR = 17        # spring energy at the true pose, J
-TR_STORAGE = 18     # H_a for the topology in use, truth state, J
-TR_LAM = 19         # 6 true rotor thrusts, N
-TR_SIZE = 25
+#: The harness's truth row, recorded beside the controller's view each period
+#: (the controller never reads it; the flight stack never imports it).  Each
+#: group is one ``sim_truth_<group>`` log topic.
+TRUTH = np.dtype([
+    ("state", [                        # the plant's true state
+        ("position", F4, 3),           # m, CoM, NED
+        ("q", F4, 4),                  # 1, attitude w, x, y, z (body FRD -> NED)
+        ("velocity", F4, 3),           # m/s, CoM, NED
+        ("angular_velocity", F4, 3),   # rad/s, body FRD
+    ]),
+    ("contact", [                      # contact and the environment's port
+        ("normal_force_N", F8),        # N, wall normal force along the contact normal
+        ("env_power_W", F8),           # W, power the environment delivers to the vehicle (P_env)
+        ("env_energy_J", F8),          # J, its integral (energy injected by the environment)
+    ]),
+    ("energy", [                       # energies from the true state
+        ("kinetic_J", F4),             # J, true kinetic energy
+        ("spring_J", F4),              # J, spring energy (12) at the true pose
+        ("storage_J", F8),             # J, H_a of eq. (39) for the topology in use
+    ]),
+    ("rotors", [
+        ("thrust_N", F4, 6),           # N, true rotor thrusts (after the motor lag)
+    ]),
+], align=True)   # all float64: same layout, but numba then knows the rows are aligned
 
 
 @njit
 def plant_truth_into(ps, truth, mass, J, dm_g, z0, r):
-    """The plant's half of a truth row."""
+    """The plant's half of a truth row ``r`` (a TRUTH record)."""
     R = ps[X_R:X_R + 9].copy().reshape(3, 3)
-    r[TR_POS:TR_POS + 3] = ps[X_P:X_P + 3]
-    r[TR_VEL:TR_VEL + 3] = ps[X_V:X_V + 3]
-    r[TR_QUAT:TR_QUAT + 4] = rot_to_quat(R)
-    r[TR_W:TR_W + 3] = ps[X_W:X_W + 3]
-    r[TR_FN] = truth[T_FN]
-    r[TR_PENV] = truth[T_PENV]
+    st = r.state
+    st.position[:] = ps[X_P:X_P + 3]
+    st.velocity[:] = ps[X_V:X_V + 3]
+    st.q[:] = rot_to_quat(R)
+    st.angular_velocity[:] = ps[X_W:X_W + 3]
+    r.contact.normal_force_N = truth[T_FN]
+    r.contact.env_power_W = truth[T_PENV]
     # a model mass error leaves a residual (conservative) gravity field: it
     # belongs to the passive environment's port
-    r[TR_EENV] = ps[X_EENV] + dm_g * (ps[X_P + 2] - z0)
-    r[TR_KE] = kinetic_energy(ps, mass, J)
-    r[TR_LAM:TR_LAM + 6] = ps[X_LAM:X_LAM + 6]
+    r.contact.env_energy_J = ps[X_EENV] + dm_g * (ps[X_P + 2] - z0)
+    r.energy.kinetic_J = kinetic_energy(ps, mass, J)
+    r.rotors.thrust_N[:] = ps[X_LAM:X_LAM + 6]
 
 
 @njit
-def controller_truth_into(r, cs, out, r_tip, Kt, Go, tank_on, paper):
+def controller_truth_into(r, cs, out, model, tank_on, paper):
     """The controller's half: spring energy at the TRUE pose w.r.t. the command
-    frame the controller accepted, and H_a of eq. (39) for the topology in use
-    (ERRATA: without tank H_cl + H_obs, as in Fig. 4a)."""
-    R = quat_to_rot(r[TR_QUAT:TR_QUAT + 4])
-    RC = cs[S_RC:S_RC + 9].copy().reshape(3, 3)
-    pE = r[TR_POS:TR_POS + 3] + mv(R, r_tip)
+    frame the controller accepted (``cs``, a STATE record), and H_a of eq. (39)
+    for the topology in use (ERRATA: without tank H_cl + H_obs, as in Fig. 4a)."""
+    R = quat_to_rot(r.state.q)
+    RC = cs.command_rotation.copy()
+    pE = r.state.position + mv(R, model.r_tip)
     RtR = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
             RtR[i, j] = RC[0, i] * R[0, j] + RC[1, i] * R[1, j] + RC[2, i] * R[2, j]
-    h = spring_energy(RtR, mtv(RC, pE - cs[S_PC:S_PC + 3]), Kt, Go)
-    r[TR_HSPR] = h
-    st = r[TR_KE] + h
+    h = spring_energy(RtR, mtv(RC, pE - cs.command_position), model.Kt, model.Go)
+    r.energy.spring_J = h
+    st = r.energy.kinetic_J + h
     if (not tank_on) or paper:
-        st += out[O_HOBS]
+        st += out.observer.h_obs
     if tank_on:
-        st += out[O_ET]
-    r[TR_STORAGE] = st
+        st += out.tank.energy_J
+    r.energy.storage_J = st
+
+
+@njit
+def plant_truth_0d(ps, truth, mass, J, dm_g, z0, r):
+    """:func:`plant_truth_into` into a record held as a 0-d array."""
+    plant_truth_into(ps, truth, mass, J, dm_g, z0, r[()])
+
+
+@njit
+def controller_truth_0d(r, cs, out, model, tank_on, paper):
+    """:func:`controller_truth_into` on records held as 0-d arrays."""
+    controller_truth_into(r[()], cs[()], out[()], model[()], tank_on, paper)
 
 
 @njit
 def fly_periods(k0, k1, Ts, n_sub,
-                cs, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w, tank_on, paper,
+                state, params, model_0d, tank_on, paper,
                 ss, ssp, noise,
                 ps, q, Jp, Jp_inv, Mp, r_tip_p, feet, walls, ptruth, lam_max, curve_k, dm_g, z0,
-                refs, rec_t, rec_x, rec_ref, rec_out, rec_truth):
-    """Periods k0 .. k1-1 of the flight (refs[k] is period k's reference)."""
+                rec_t, rec_meas, rec_ref, rec_out, rec_truth):
+    """Periods k0 .. k1-1 of the flight; ``rec_ref[k]`` holds period k's
+    reference already, the other rows are filled here.  The controller's
+    records come as 0-d arrays (Python's side)."""
+    cs = state[()]
+    sp = params[()]
+    model = model_0d[()]
     x_meas = np.empty(13)
     fields = np.empty(13)
-    x = np.empty(13)
     cmd = np.empty(6)
     lam = np.empty(6)
     for k in range(k0, k1):
         R = ps[X_R:X_R + 9].copy().reshape(3, 3)
         sensor_sample(ss, ssp, noise[k], ps[X_P:X_P + 3], ps[X_V:X_V + 3], R, ps[X_W:X_W + 3], x_meas)
         encode_odometry(x_meas, fields)      # what crosses MAVLink, both ways
-        decode_odometry(fields, x)
+        meas = rec_meas[k]
+        decode_odometry(fields, meas)
         out = rec_out[k]
-        controller_step(cs, x, refs[k], sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w, out)
+        controller_step(cs, meas, rec_ref[k], sp, model, out)
         row = rec_truth[k]
         plant_truth_into(ps, ptruth, q[Q_MASS], Jp, dm_g, z0, row)
-        controller_truth_into(row, cs, out, r_tip, Kt, Go, tank_on, paper)
+        controller_truth_into(row, cs, out, model, tank_on, paper)
         rec_t[k] = k * Ts
-        rec_x[k] = x
-        rec_ref[k] = refs[k]
+        command = out.rotors.command
         for i in range(6):
-            cmd[i] = np.float64(np.float32(out[O_CMD + i]))
+            cmd[i] = np.float64(np.float32(command[i]))
         command_to_thrust(cmd, lam_max, curve_k, lam)
         plant_advance(ps, lam, n_sub, Ts / n_sub, q, Jp, Jp_inv, Mp, r_tip_p, feet, walls, ptruth)

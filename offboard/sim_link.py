@@ -141,7 +141,7 @@ def summarize_linked(res: AppResult, app: OffboardApp, ap, cfg: Config, sc: Scen
             "sim_time_s": n * Ts, "wall_time_s": wall, "real_time_factor": n * Ts / wall if wall > 0 else None,
             "control_rate_hz": app.fc.controller.rate_hz, "tank_topology": cfg.tank.topology,
             "setup_wall_s": max(0.0, total_wall - wall)}
-    s = summarize(series_from_record(res.record, [p.name for p in sc.phases], cfg.tank.enabled, n=n),
+    s = summarize(series_from_record(res.record, [p.name for p in sc.phases], n=n),
                   tank_enabled=cfg.tank.enabled, meta=meta)
     lat = res.latency_ns[:n] / 1e3
     s["link"] = {"app_status": res.status, "app_message": res.message,

@@ -35,7 +35,7 @@ stable (bounded, not diverging)
     running away at the end (speed below V_FINAL_M_S over the last second).
 
 tank within [E^-, E^+]
-    with the tank on, the O_ET column stays in [tank.min_J, tank.max_J] (to
+    with the tank on, the tank energy (outputs tank.energy_J) stays in [tank.min_J, tank.max_J] (to
     1e-9 J); without tank the question does not arise (True).
 
 final contact force error
@@ -51,8 +51,8 @@ import numpy as np
 from flight_logs.summary import energy_excess
 
 from .airframe import allocation_matrix
-from .control.controller import O_ET, O_LAM, O_SAT, O_WC, O_WTR, R_FCMD, R_TRACK
-from .sim import TR_EENV, TR_FN, TR_PENV, TR_POS, TR_QUAT, TR_STORAGE, TR_VEL, SimResult
+from .control.records import all_finite, wrench6
+from .sim import SimResult
 
 PASSIVE_ABS_J = 1e-3      # J
 PASSIVE_REL = 1e-6        # of int |P_env| dt
@@ -83,7 +83,7 @@ def noise_booking_bound(cfg, out: np.ndarray) -> float:
     sen = cfg.sensor
     if not sen.enabled:
         return 0.0
-    f_port = float(np.max(np.linalg.norm(out[:, O_WTR + 3:O_WTR + 6], axis=1))) if len(out) else 0.0
+    f_port = float(np.max(np.linalg.norm(out["wrench"]["tracking"]["force"], axis=1))) if len(out) else 0.0
     r_tip = float(np.linalg.norm(cfg.vehicle.tool_offset_m))
     swing = 2.0 * 3.0 * math.sqrt(3.0) * (sen.pos_noise_m + r_tip * sen.att_noise_rad)
     return f_port * swing
@@ -117,9 +117,9 @@ def allocation_deficit(cfg, out: np.ndarray) -> np.ndarray:
     is not a deficit."""
     v = cfg.vehicle
     M = allocation_matrix(math.radians(v.tilt_deg), v.arm_length_m, v.drag_ratio_m, np.asarray(v.spin, float))
-    r = out[:, O_LAM:O_LAM + 6] @ M.T - out[:, O_WC:O_WC + 6]
+    r = out["rotors"]["thrust_N"] @ M.T - wrench6(out["wrench"]["command"])
     return ((np.linalg.norm(r[:, :3], axis=1) > DEFICIT_NM) | (np.linalg.norm(r[:, 3:], axis=1) > DEFICIT_N)) \
-        & (out[:, O_SAT] != 0.0)
+        & (out["rotors"]["saturation"] != 0.0)
 
 
 def judge(res: SimResult) -> dict:
@@ -130,21 +130,22 @@ def judge(res: SimResult) -> dict:
     out = rec.view("out")
     ref = rec.view("ref")
     Ts = float(t[1] - t[0]) if t.size > 1 else 1.0
-    p0 = np.asarray(sc.walls[sc.contact_wall].point_m, float) if sc.walls else tr[0, TR_POS:TR_POS + 3]
+    st, contact = tr["state"], tr["contact"]
+    p0 = np.asarray(sc.walls[sc.contact_wall].point_m, float) if sc.walls else st["position"][0]
 
-    finite = bool(np.all(np.isfinite(tr)))
-    pos = tr[:, TR_POS:TR_POS + 3]
-    fn = np.nan_to_num(tr[:, TR_FN], nan=np.inf)
+    finite = all_finite(tr)
+    pos = st["position"]
+    fn = np.nan_to_num(contact["normal_force_N"], nan=np.inf)
     box_dev = float(np.nanmax(np.abs(pos - p0))) if finite else math.inf
     min_clear = float(-np.nanmax(pos[:, 2])) if finite else -math.inf
-    down = _quat_down_z(tr[:, TR_QUAT:TR_QUAT + 4]) if finite else np.array([-1.0])
+    down = _quat_down_z(st["q"]) if finite else np.array([-1.0])
     f_peak = float(np.max(fn))
     f_late = float(np.max(fn[t >= t[-1] - SAT_WINDOW_S]))
     late = t >= t[-1] - SAT_WINDOW_S
     deficit = allocation_deficit(cfg, out)
     sat_late = float(np.mean(deficit[late]))
     fin = t >= t[-1] - FINAL_WINDOW_S
-    speed = np.linalg.norm(tr[fin, TR_VEL:TR_VEL + 3], axis=1)
+    speed = np.linalg.norm(st["velocity"][fin], axis=1)
     v_final = float(np.max(speed)) if finite else math.inf
     checks = {
         "finite": finite,
@@ -157,14 +158,14 @@ def judge(res: SimResult) -> dict:
     stable = all(checks.values())
 
     pa = res.summary["passivity"]
-    throughput = float(np.sum(np.abs(tr[:, TR_PENV])) * Ts)
+    throughput = float(np.sum(np.abs(contact["env_power_W"])) * Ts)
     tol = PASSIVE_ABS_J + PASSIVE_REL * throughput + noise_booking_bound(cfg, out)
     excess = float(pa["max_energy_excess_J"])
     passive = bool(np.isfinite(excess) and excess <= tol)
-    gen, g0, g1 = max_generation(energy_excess(tr[:, TR_STORAGE], tr[:, TR_EENV]))
+    gen, g0, g1 = max_generation(energy_excess(tr["energy"]["storage_J"], contact["env_energy_J"]))
     passive_strict = bool(np.isfinite(gen) and gen <= tol)
 
-    E = out[:, O_ET]
+    E = out["tank"]["energy_J"]
     tank_on = bool(cfg.tank.enabled)
     if tank_on:
         tank_ok = bool(np.all(np.isfinite(E)) and E.min() >= cfg.tank.min_J - TANK_EPS_J
@@ -172,8 +173,8 @@ def judge(res: SimResult) -> dict:
     else:
         tank_ok = True
 
-    f_cmd = np.where(ref[:, R_TRACK] > 0.5, ref[:, R_FCMD], 0.0)
-    err = tr[fin, TR_FN] - f_cmd[fin]
+    f_cmd = np.where(ref["tracking"] > 0.5, ref["force_cmd_N"], 0.0)
+    err = contact["normal_force_N"][fin] - f_cmd[fin]
     return {
         "ok": bool(passive and stable and tank_ok),
         "passive": passive,

@@ -62,7 +62,7 @@ from offboard.mavlink.codec import (PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_MAIN_ALT
                                     PX4_MAIN_OFFBOARD, PX4_MAIN_POSCTL, all_finite, odometry_fields,
                                     px4_custom_mode, px4_mode_name)
 from offboard.mavlink.links import MavlinkEndpoint, Transport
-from offboard.sim import TR_SIZE, TruthProbe, effective_config, make_plant
+from offboard.sim import TRUTH, TruthProbe, effective_config, make_plant
 from sitl.physics.sensors import FusedStateSensor
 
 log = logging.getLogger("hexa.plant")
@@ -394,7 +394,7 @@ class Autopilot:
         now = self.now_us()
         self._last_state_us = now
         if self.record_truth:
-            self._truth[now] = self.probe.sample_plant(np.full(TR_SIZE, np.nan))
+            self._truth[now] = self.probe.sample_plant(np.full((), np.nan, TRUTH))
         self._last_publish_wall = time.monotonic()
         self._service(now, stepped=True)
 

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .._jit import njit
+from ..control.records import MEASURED, new as new_record
 from ..geometry import quat_is_valid, quat_to_rot
 
 _MAV_FRAME_LOCAL_NED = 1
@@ -91,14 +92,29 @@ def encode_odometry(x, out):
 
 @njit
 def decode_odometry(f, out):
-    """ODOMETRY fields (pos, q, body vel, omega) -> state with NED velocity."""
-    for i in range(7):
-        out[i] = f[i]
+    """ODOMETRY fields (pos, q, body vel, omega: the message's order) -> the
+    controller's MEASURED record (:mod:`offboard.control.records`), velocity
+    rotated to NED."""
+    for i in range(3):
+        out.position[i] = f[i]
+    for i in range(4):
+        out.q[i] = f[3 + i]
     R = quat_to_rot(f[3:7])
     for i in range(3):
-        out[7 + i] = R[i, 0] * f[7] + R[i, 1] * f[8] + R[i, 2] * f[9]
-    for i in range(10, 13):
-        out[i] = f[i]
+        out.velocity[i] = R[i, 0] * f[7] + R[i, 1] * f[8] + R[i, 2] * f[9]
+    for i in range(3):
+        out.angular_velocity[i] = f[10 + i]
+
+
+@njit
+def _copy_fields(f, out):
+    """ODOMETRY fields whose twist is already in NED -> MEASURED record."""
+    for i in range(3):
+        out.position[i] = f[i]
+        out.velocity[i] = f[7 + i]
+        out.angular_velocity[i] = f[10 + i]
+    for i in range(4):
+        out.q[i] = f[3 + i]
 
 
 def odometry_fields(x: np.ndarray) -> OdometryFields:
@@ -106,6 +122,15 @@ def odometry_fields(x: np.ndarray) -> OdometryFields:
     f = np.empty(13)
     encode_odometry(np.asarray(x, float), f)
     return OdometryFields(f[0:3], f[3:7], f[7:10], f[10:13])
+
+
+@njit
+def _decode_0d(f, out, body_twist):
+    """decode_odometry (body twist) or a copy (NED twist) into a 0-d record."""
+    if body_twist:
+        decode_odometry(f, out[()])
+    else:
+        _copy_fields(f, out[()])
 
 
 _QUAT_TOL = quat_is_valid.__defaults__[0]     # the one tolerance of geometry.quat_is_valid
@@ -121,16 +146,12 @@ def _checked_kernel(f, out, tol, body_twist):
     n = math.sqrt(f[3] * f[3] + f[4] * f[4] + f[5] * f[5] + f[6] * f[6])
     if abs(n - 1.0) > tol:
         return False
-    if body_twist:
-        decode_odometry(f, out)
-    else:
-        for i in range(13):
-            out[i] = f[i]
+    _decode_0d(f, out, body_twist)
     return True
 
 
-def checked_state_from_odometry(msg, out: np.ndarray) -> bool:
-    """The control loop's decode: fill ``out`` from a pymavlink ODOMETRY and
+def checked_state_from_odometry(msg, out) -> bool:
+    """The control loop's decode: fill ``out`` (a MEASURED record, 0-d array) from a pymavlink ODOMETRY and
     return True, or return False (``out`` untouched) for NaN/inf fields or
     a non-unit quaternion -- the verdict of ``geometry.quat_is_valid`` with
     its tolerance, in one compiled pass."""
@@ -140,17 +161,14 @@ def checked_state_from_odometry(msg, out: np.ndarray) -> bool:
     return _checked_kernel(f, out, _QUAT_TOL, msg.child_frame_id != _MAV_FRAME_LOCAL_NED)
 
 
-def state_from_odometry(msg, out: np.ndarray | None = None) -> np.ndarray:
-    """A pymavlink ODOMETRY message -> 13-float state (vel rotated to NED
+def state_from_odometry(msg, out=None):
+    """A pymavlink ODOMETRY message -> MEASURED record (vel rotated to NED
     unless the sender says the twist is in MAV_FRAME_LOCAL_NED already)."""
-    x = np.empty(13) if out is None else out
+    x = new_record(MEASURED) if out is None else out
     q = msg.q
     f = np.array((msg.x, msg.y, msg.z, q[0], q[1], q[2], q[3], msg.vx, msg.vy, msg.vz,
                   msg.rollspeed, msg.pitchspeed, msg.yawspeed))
-    if msg.child_frame_id == _MAV_FRAME_LOCAL_NED:
-        x[:] = f
-    else:
-        decode_odometry(f, x)
+    _decode_0d(f, x, msg.child_frame_id != _MAV_FRAME_LOCAL_NED)
     return x
 
 

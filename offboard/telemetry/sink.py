@@ -6,8 +6,6 @@ from __future__ import annotations
 import math
 import time
 
-from ..control.controller import (O_ALPHA, O_BETA, O_CMD, O_ET, O_FEST, O_HCL, O_HOBS, O_LAM, O_SAT,
-                                  R_FCMD, R_TRACK)
 from .messages import Energy, Force, Rotors, State, Status
 from .zenoh_link import TelemetryPublisher, TelemetrySettings
 
@@ -32,26 +30,30 @@ class TelemetrySink:
         self._h0 = None
 
     def on_row(self, rec, i: int) -> None:
-        truth = rec.truth[i]
-        from ..sim import TR_EENV, TR_FN, TR_STORAGE   # column layout of the sim's truth
-        if self._h0 is None and not math.isnan(truth[TR_STORAGE]):
-            self._h0 = (truth[TR_STORAGE], truth[TR_EENV])
+        # the harness's truth rows (if any) are read by name: contact.normal_force_N,
+        # energy.storage_J, contact.env_energy_J (the summary's contract)
+        truth = rec.truth[i] if rec.truth is not None else None
+        if self._h0 is None and truth is not None and not math.isnan(truth["energy"]["storage_J"]):
+            self._h0 = (truth["energy"]["storage_J"], truth["contact"]["env_energy_J"])
         now = time.monotonic()
         if now < self._next:
             return
         self._next = now + self.period_s
         t = float(rec.t[i])
-        x, o, r = rec.x[i], rec.out[i], rec.ref[i]
+        x, o, r = rec.meas[i], rec.out[i], rec.ref[i]
         pub = self.pub.publish
-        pub(State(t, x[0:3].tolist(), x[3:7].tolist(), x[7:10].tolist(), x[10:13].tolist()))
-        track = r[R_TRACK] > 0.5
-        pub(Force(t, float(r[R_FCMD]) if track else 0.0, float(o[O_FEST]), float(truth[TR_FN]), bool(track)))
+        pub(State(t, x["position"].tolist(), x["q"].tolist(), x["velocity"].tolist(), x["angular_velocity"].tolist()))
+        track = r["tracking"] > 0.5
+        f_true = float(truth["contact"]["normal_force_N"]) if truth is not None else math.nan
+        pub(Force(t, float(r["force_cmd_N"]) if track else 0.0, float(o["observer"]["force_normal_N"]), f_true,
+                  bool(track)))
         excess = math.nan
         if self._h0 is not None:
-            excess = float(truth[TR_STORAGE] - self._h0[0] - (truth[TR_EENV] - self._h0[1]))
-        pub(Energy(t, float(o[O_ET]), self.e_min, self.e_max, float(o[O_HCL]), float(o[O_HOBS]),
-                   int(o[O_ALPHA] > 0.5), int(o[O_BETA] > 0.5), excess))
-        pub(Rotors(t, o[O_LAM:O_LAM + 6].tolist(), o[O_CMD:O_CMD + 6].tolist(), self.lam_max, int(o[O_SAT])))
+            excess = float(truth["energy"]["storage_J"] - self._h0[0] - (truth["contact"]["env_energy_J"] - self._h0[1]))
+        tk, rot = o["tank"], o["rotors"]
+        pub(Energy(t, float(tk["energy_J"]), self.e_min, self.e_max, float(tk["h_cl_J"]), float(o["observer"]["h_obs"]),
+                   int(tk["alpha"] > 0.5), int(tk["beta"] > 0.5), excess))
+        pub(Rotors(t, rot["thrust_N"].tolist(), rot["command"].tolist(), self.lam_max, int(rot["saturation"])))
         st = {"mode": "OFFBOARD", "armed": True, "failsafe": False}
         if self.status is not None:
             try:

@@ -1,0 +1,193 @@
+"""The controller's data, named: one numpy structured dtype per record, as the
+paper groups them -- measured state, reference, parameters (scalars and the
+vehicle model), controller state, outputs.
+
+numba compiles field access on these records at array speed
+(``state.p_hat[i]``, ``out.tank.energy_J = E``), so the hot path keeps its
+names.  The same declarations serve the in-process loop, the flight record
+(one structured array per record), the flight log (its topics and fields are
+derived from these names: :mod:`offboard.flightlog.topics`) and telemetry.
+Adding a field here adds it to the log.
+
+Frames: inertial NED, body FRD; twists ``(omega, v)`` and wrenches
+``(tau, f)`` in body coordinates unless said otherwise; ``W_int`` is the
+wrench the UAV applies *on* the environment (ERRATA).  Everything is float64
+in memory; the dtype of a field may carry a hint for the log only
+(``metadata={"log": ...}``, read by :mod:`flight_logs.layout`): logged as
+double by default (the summary or a bit-exact replay needs it), as float
+(PX4's habit) or as uint8 (flags and bitmasks).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+#: a float64 logged as double (the default)
+F8 = np.dtype("f8")
+#: a float64 logged as float32: a figure, not an input of the summary or the replay
+F4 = np.dtype("f8", metadata={"log": "float"})
+#: a 0/1 flag or a small bitmask held as float64, logged as uint8
+FLAG = np.dtype("f8", metadata={"log": "uint8_t"})
+
+#: a wrench (tau, f) in the log's split: torque and force as two 3-vectors
+WRENCH = np.dtype([
+    ("torque", F4, 3),     # N m, body FRD
+    ("force", F4, 3),      # N, body FRD
+], align=True)
+
+#: What the controller reads each period: the fused state (ODOMETRY).
+MEASURED = np.dtype([
+    ("position", F8, 3),           # m, CoM, NED
+    ("q", F8, 4),                  # 1, attitude quaternion w, x, y, z (body FRD -> NED), R = R_B^I of eq. (6)
+    ("velocity", F8, 3),           # m/s, CoM, NED (v = R^T xi_dot, eq. 6, after rotation to FRD)
+    ("angular_velocity", F8, 3),   # rad/s, body FRD (omega of the twist T, eq. 6)
+], align=True)
+
+#: What the mission asks of the controller each period.
+REFERENCE = np.dtype([
+    ("tracking", FLAG),                 # 1: wrench tracking (22) on
+    ("tare", FLAG),                     # 1: the tool is surely free: learn the estimate's bias
+    ("force_cmd_N", F8),                # N, commanded normal force on the environment (W_cmd of eq. 22)
+    ("direction", F8, 3),               # 1, pushing direction into the surface, NED unit vector
+    ("command_position", F8, 3),        # m, desired command frame C position, NED (H_C of eq. 12)
+    ("command_rotation", F8, (3, 3)),   # 1, desired command frame C attitude R_C^I (logged row-major)
+], align=True)
+
+#: Scalar parameters, from the validated Config (offboard/config.py).
+PARAMETERS = np.dtype([
+    ("mass_kg", F8),                  # kg, model mass m (eq. 5)
+    ("gravity_m_s2", F8),             # m/s^2, g along +z NED
+    ("Ts_s", F8),                     # s, control period
+    ("motor_tau_s", F8),              # s, rotor first-order lag time constant
+    ("kp", F8),                       # 1, PI proportional gain (22)
+    ("ki_1_s", F8),                   # 1/s, PI integral gain (22)
+    ("feedforward", FLAG),            # 1: the command is fed forward inside the port
+    ("tracking_max_N", F8),           # N, bound on the tracking force
+    ("integrator_max_N", F8),         # N, bound on the PI integrator
+    ("tank_on", FLAG),                # 1: energy tank (34)-(37) on
+    ("paper_topology", FLAG),         # 1: observer port omega_2 through the tank too (paper), 0: wrench only
+    ("E_min_J", F8),                  # J, tank lower bound E^- (36)
+    ("E_max_J", F8),                  # J, tank upper bound E^+ (35)
+    ("E_hysteresis_J", F8),           # J, hysteresis of the port gate alpha (36)
+    ("eta1", F8),                     # 1, share of the damper dissipation D1 refilling the tank (34)
+    ("eta2", F8),                     # 1, share of the observer dissipation D2 refilling the tank (34)
+    ("safety_factor", F8),            # 1, margin on the predicted draw of the gate
+    ("reference_through_tank", FLAG), # 1: a command-frame move is paid by the tank (or held)
+    ("rotor_min_N", F8),              # N, rotor thrust lower limit
+    ("rotor_max_N", F8),              # N, rotor thrust upper limit
+    ("thrust_curve_k", F8),           # 1, thrust curve shape (airframe.thrust_to_command)
+    ("E0_J", F8),                     # J, initial tank energy
+    ("contact_min_N", F8),            # N, estimated normal force below which the contact counts as lost
+    ("rotor_headroom", F8),           # 1, share of rotor thrust kept free of the tracking wrench
+    ("state_latency_s", F8),          # s, age of the fused state, predicted away
+    ("force_slew_N_s", F8),           # N/s, force command slew limit
+    ("booking_tc_s", F8),             # s, time constant pulling the port's twist-based booking to the pose
+    ("tare_tc_s", F8),                # s, time constant of the free-flight estimate tare
+    ("push_speed_max_m_s", F8),       # m/s, speed along the pushing direction that means 'no contact'
+    ("contact_drop_N_s", F8),         # N/s, estimate drop rate that means 'contact lost'
+], align=True)
+
+#: The vehicle model and the matrix gains, fixed shapes.
+MODEL = np.dtype([
+    ("J", F8, (3, 3)),          # kg m^2, inertia about the CoM, body FRD (eq. 5)
+    ("r_tip", F8, 3),           # m, end-effector E from the CoM, body FRD
+    ("Kt", F8, (3, 3)),         # N/m, translational stiffness K_t (12)
+    ("Go", F8, (3, 3)),         # N m, rotational co-stiffness G_o = 1/2 tr(K_R) I - K_R (ERRATA 12/13)
+    ("Kd", F8, 6),              # (N m s/rad | N s/m), damper gains, twist order (15)
+    ("Ko", F8, 6),              # 1/s, observer gain K_o (24)
+    ("M", F8, (6, 6)),          # allocation matrix, rotor thrusts N -> body wrench (3)
+    ("M_inv", F8, (6, 6)),      # its inverse
+    ("alloc_w", F8, 6),         # 1, allocation weights of the box-constrained allocation
+], align=True)
+
+#: What the controller carries from one period to the next.
+STATE = np.dtype([
+    ("p_hat", F8, 6),               # observer momentum estimate P_hat (24), body FRD
+    ("integrator_N", F8),           # N, PI integrator output (22)
+    ("tank_J", F8),                 # J, tank energy E_t (ERRATA: in E_t, never x_t)
+    ("alpha", FLAG),                # 0/1, port gate alpha of eq. (36)
+    ("started", FLAG),              # 0 until the first step
+    ("position_prev", F8, 3),       # m, previous (predicted) position, NED
+    ("rotation_prev", F8, (3, 3)),  # 1, previous attitude R
+    ("momentum_prev", F8, 6),       # previous momentum P = I T (eq. 5)
+    ("damper_wrench", F8, 6),       # damper wrench (15) held over the last period
+    ("port_wrench", F8, 6),         # wrench through the tank port over the last period: delivered - nominal impedance
+    ("rotor_thrust", F8, 6),        # N, modelled delivered rotor thrust (first-order lag)
+    ("delivered_wrench", F8, 6),    # mean delivered control wrench M lambda over the last period
+    ("drift_prev", F8, 6),          # previous P~T + W_g (eq. 23)
+    ("command_position", F8, 3),    # m, accepted command frame C position, NED
+    ("command_rotation", F8, (3, 3)),  # 1, accepted command frame C attitude
+    ("command_set", FLAG),          # 1 once a command frame was accepted
+    ("unbooked_J", F8),             # J, what the tank port drew that the tank could not pay (saturation/lag at E^-)
+    ("contact", FLAG),              # 1 while the estimate shows contact (contact supervisor)
+    ("force_cmd_N", F8),            # N, slew-limited force command in use
+    ("rotors_idle", FLAG),          # 1: the rotors start at rest (landed), 0: at hover thrust
+    ("twist_prev", F8, 6),          # previous body twist T = (omega, v)
+    ("booking_drift", F8, 6),       # pose-minus-twist displacement not yet booked
+    ("force_bias_N", F8, 3),        # N, tared estimate bias, body-frame force
+    ("force_est_prev_N", F8),       # N, previous normal force estimate
+], align=True)
+
+#: What one step produces, grouped by concern (each group is one log topic).
+OUTPUTS = np.dtype([
+    ("wrench", [                         # the impedance law (16), tracking (22) and eq. (27)
+        ("command", WRENCH),             # commanded control wrench W_c (27)
+        ("spring", WRENCH),              # spring wrench on the body, Ad^T W_spr^E (16)
+        ("damper", WRENCH),              # damper wrench (15)
+        ("tracking", WRENCH),            # tracking wrench, after the tank gate (38)
+        ("force_error_N", F4),           # N, f_cmd - f_est (22, ERRATA sign)
+        ("integrator_N", F4),            # N, PI integrator output
+        ("tracking_scale", F4),          # 1, share of the tracking wrench the rotors could take (1: all)
+        ("force_command_N", F8),         # N, force command in use after the slew limit
+    ]),
+    ("observer", [                       # the momentum-based wrench observer (24)-(25)
+        ("wrench", WRENCH),              # estimate W_int_hat = K_o (P_hat - P) on the environment (24, ERRATA)
+        ("force_normal_N", F8),          # N, estimated normal force on the environment (tared)
+        ("h_obs", F4),                   # H_obs (29) (not an energy in J: ERRATA)
+        ("d2_J", F4),                    # observer dissipation D2 over the last period (34)
+        ("port_energy_J", F4),           # what the observer port drew from the tank over the last period (E2)
+    ]),
+    ("tank", [                           # the energy tank (34)-(37) and the controller storage
+        ("energy_J", F8),                # J, tank energy E_t
+        ("alpha", FLAG),                 # alpha of eq. (36): 1 port open
+        ("beta", FLAG),                  # beta of eq. (35): 1 tank accepts energy
+        ("d1_J", F4),                    # J, damper dissipation D1 over the last period (34)
+        ("port_energy_J", F4),           # J, what the tank port (tracking + saturation/lag residual) drew (E1)
+        ("reference_move_J", F4),        # J, energy paid for command-frame moves this step
+        ("reference_held", FLAG),        # 1: the tank could not pay a command-frame move
+        ("h_cl_J", F4),                  # J, H_cl (17) from the measured state
+        ("h_spr_J", F4),                 # J, H_spr (12)
+        ("unbooked_J", F8),              # J, cumulative port energy the tank could not pay (0 unless rotors saturate at E^-)
+    ]),
+    ("rotors", [                         # allocation and what is sent to the rotors
+        ("thrust_N", F4, 6),             # N, allocated rotor thrusts lambda
+        ("command", F8, 6),              # 1, normalised rotor commands in [0, 1] (SET_ACTUATOR_CONTROL_TARGET)
+        ("saturation", FLAG),            # bitmask of rotors held at a thrust limit (bit i: rotor i+1)
+    ]),
+], align=True)
+
+
+def new(dtype: np.dtype, n: int | None = None) -> np.ndarray:
+    """``n`` zeroed records, or (``n`` None) one record as a 0-d structured
+    array: what Python code holds and hands to the compiled kernels (numba
+    types a 0-d array in a fraction of a microsecond, a numpy.void scalar in
+    several; the kernels take the record with ``a[()]``).  ``a["q"]`` reads
+    a field as an array view, ``a["q"] = ...`` writes it."""
+    return np.zeros((), dtype) if n is None else np.zeros(n, dtype)
+
+
+def assign(dst, src) -> None:
+    """Copy record ``src`` into record ``dst`` (same dtype)."""
+    dst[...] = src
+
+
+def wrench6(w) -> np.ndarray:
+    """WRENCH record(s) -> (tau, f) 6-vector(s), the paper's order."""
+    return np.concatenate((w["torque"], w["force"]), axis=-1)
+
+
+def all_finite(a) -> bool:
+    """Every float of a structured record or array (nested too) is finite."""
+    names = a.dtype.names
+    if names is None:
+        return bool(np.all(np.isfinite(a)))
+    return all(all_finite(a[name]) for name in names)
