@@ -1,51 +1,67 @@
-"""What a flight log holds: the ULog topics and where each field comes from.
+"""Topics of a ULog derived from numpy structured dtypes.
 
-One table serves the recorder (FlightRecord row -> ULog fields) and the
-reader (ULog fields -> FlightRecord-like arrays), so the two cannot drift
-apart.  Every column of the controller output (``O_*``), the reference
-(``R_*``), the measured state ``x`` and the simulator truth (``TR_*``) is
-mapped to exactly one field; ``tests/test_flight_logs.py`` checks that.
+Generic: a flight stack declares its records once as structured dtypes and
+this module turns them into ULog topics and fields, so a field added to a
+record is logged without a line here.  The rules:
 
-Types: what the summary or a bit-exact replay needs is ``double`` (time,
-state, reference, commands, tank energy, force estimate, contact force,
-storage, environment energy); the rest is ``float`` as in PX4 logs.
-Frames and units are those of the controller: NED / FRD, wrenches
-``(torque, force)`` in body FRD, N, N m, J.
+* a record's fields become the topic's fields, in declaration order; a
+  nested sub-record flattens into ``<field>_<subfield>`` (a wrench
+  ``(torque, force)`` named ``spring`` logs as ``spring_torque[3]``,
+  ``spring_force[3]``); an array field of shape ``s`` logs as
+  ``type[prod(s)]``, row-major;
+* a record whose fields are all sub-records gives one topic per group
+  (:func:`group_topics`);
+* the ULog type is the field dtype's ``metadata["log"]`` if it has one
+  (``"float"``, ``"uint8_t"``...), else ``double`` for floats: what the
+  flight computed is logged exactly unless its owner says otherwise.
 
-Topics named ``sim_truth_*`` are the plant's truth, written only in
-simulation; the controller never reads them.
+A :class:`Field` knows where its elements are in a source row (byte offset,
+element kind), which is all the packer (:mod:`flight_logs.packer`) and the
+reader need; ``path`` names the field in its record for reading back.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-from offboard.control import controller as C
-from offboard.sim import (TR_EENV, TR_FN, TR_HSPR, TR_KE, TR_LAM, TR_PENV, TR_POS, TR_QUAT,
-                          TR_SIZE, TR_STORAGE, TR_VEL, TR_W)
+import numpy as np
 
-#: version of this table; stored in every log as info ``hexa_log_format``
-FORMAT_VERSION = 1
-
-#: FlightRecord column blocks a field can come from
-SOURCES = ("t", "phase", "x", "ref", "out", "truth")
+#: ULog base type -> numpy dtype of one element in the file
+NP_TYPES = {"double": "<f8", "float": "<f4", "uint8_t": "u1", "uint32_t": "<u4",
+            "int32_t": "<i4", "uint64_t": "<u8"}
 
 
 @dataclass(frozen=True)
 class Field:
-    type: str          # ULog base type: "double", "float", "uint8_t"
-    name: str          # ULog field name (arrays are type[count])
-    src: str           # FlightRecord block, one of SOURCES
-    col: int = 0       # first column in that block
-    count: int = 1     # array length
-    unit: str = ""
-    doc: str = ""
+    type: str                 # ULog base type: "double", "float", "uint8_t", ...
+    name: str                 # ULog field name (arrays are type[count])
+    src: str                  # source block: the name of one of the packed arrays
+    offset: int = 0           # byte offset of the first element in a source row
+    count: int = 1            # array length
+    src_type: str = "<f8"     # numpy type of one source element
+    path: tuple = ()          # field names from the source row to this field ( () : the row itself)
+    shape: tuple = ()         # element shape in the record (count = prod(shape))
 
     @property
     def ulog_type(self) -> str:
         return self.type if self.count == 1 else f"{self.type}[{self.count}]"
 
-    def columns(self) -> range:
-        return range(self.col, self.col + self.count)
+    def ulog_keys(self) -> list[str]:
+        """pyulog's column names of this field (``name`` or ``name[i]``)."""
+        return [self.name] if self.count == 1 else [f"{self.name}[{j}]" for j in range(self.count)]
+
+    def get(self, block: np.ndarray) -> np.ndarray:
+        """This field's values in ``block`` (rows of the source), shape (n, count)."""
+        a = block
+        for name in self.path:
+            a = a[name]
+        return a.reshape(len(block), self.count)
+
+    def put(self, block: np.ndarray, values: np.ndarray, n: int) -> None:
+        """Write (n, count) ``values`` into the first n rows of ``block``."""
+        a = block
+        for name in self.path:
+            a = a[name]
+        a[:n] = np.asarray(values).reshape((n,) + tuple(self.shape))
 
 
 @dataclass(frozen=True)
@@ -53,129 +69,82 @@ class TopicSpec:
     name: str
     doc: str
     fields: tuple
-    truth: bool = False      # plant truth: simulation only
+    truth: bool = False      # written only when its source holds data (simulation truth)
 
     def ulog_fields(self) -> list[tuple[str, str]]:
         return [(f.ulog_type, f.name) for f in self.fields]
 
 
-def _wrench(prefix: str, col: int, what: str) -> tuple[Field, Field]:
-    return (Field("float", f"{prefix}_torque", "out", col, 3, "N m", f"{what}, torque, body FRD"),
-            Field("float", f"{prefix}_force", "out", col + 3, 3, "N", f"{what}, force, body FRD"))
+def log_type(dtype: np.dtype) -> str:
+    """The ULog type of an element of ``dtype``: its ``metadata["log"]`` hint,
+    else double (floats), uint8_t (bool) or the matching integer type."""
+    base = dtype.base if dtype.subdtype is not None else dtype
+    hint = (base.metadata or {}).get("log")
+    if hint:
+        if hint not in NP_TYPES:
+            raise ValueError(f"unknown ULog type {hint!r} in a dtype's log hint")
+        return hint
+    if base.kind == "f":
+        return "double"
+    if base.kind == "b":
+        return "uint8_t"
+    for t, np_t in NP_TYPES.items():
+        if np.dtype(np_t) == base.newbyteorder("<"):
+            return t
+    raise ValueError(f"no ULog type for {base}")
 
 
-ROW_TOPICS: tuple[TopicSpec, ...] = (
-    TopicSpec("state", "the fused state the controller read (x)", (
-        Field("double", "t_s", "t", 0, 1, "s", "flight time of the control period (timestamp in s, exact)"),
-        Field("double", "position", "x", 0, 3, "m", "CoM position, NED"),
-        Field("double", "q", "x", 3, 4, "1", "attitude quaternion w, x, y, z (body FRD -> NED)"),
-        Field("double", "velocity", "x", 7, 3, "m/s", "CoM velocity, NED"),
-        Field("double", "angular_velocity", "x", 10, 3, "rad/s", "angular velocity, body FRD"),
-    )),
-    TopicSpec("reference", "what the mission asked of the controller", (
-        Field("uint8_t", "phase", "phase", 0, 1, "", "mission phase index (names in info 'phase_names')"),
-        Field("uint8_t", "tracking", "ref", C.R_TRACK, 1, "", "1: wrench tracking on"),
-        Field("uint8_t", "tare", "ref", C.R_TARE, 1, "", "1: tool free, the force estimate is being tared"),
-        Field("double", "force_cmd_N", "ref", C.R_FCMD, 1, "N", "commanded normal force on the surface"),
-        Field("double", "direction", "ref", C.R_DIR, 3, "1", "pushing direction into the surface, NED"),
-        Field("double", "command_position", "ref", C.R_PC, 3, "m", "desired command frame C position, NED"),
-        Field("double", "command_rotation", "ref", C.R_RC, 9, "1", "desired command frame C attitude, row-major"),
-    )),
-    TopicSpec("controller_wrench", "the impedance law (16), tracking (22) and eq. (27)", (
-        *_wrench("command", C.O_WC, "commanded control wrench W_c, eq. (27)"),
-        *_wrench("spring", C.O_WSPR, "spring wrench on the body, eq. (16)"),
-        *_wrench("damper", C.O_WDMP, "damper wrench, eq. (15)"),
-        *_wrench("tracking", C.O_WTR, "wrench tracking, after the tank gate, eq. (38)"),
-        Field("float", "force_error_N", "out", C.O_FERR, 1, "N", "f_cmd - f_est"),
-        Field("float", "integrator_N", "out", C.O_INTEG, 1, "N", "PI integrator output"),
-        Field("float", "tracking_scale", "out", C.O_TRSCALE, 1, "1", "share of the tracking wrench the rotors could take (1: all)"),
-        Field("double", "force_command_N", "out", C.O_FCMD, 1, "N", "force command in use after the slew limit"),
-    )),
-    TopicSpec("observer", "the momentum-based wrench observer (24)-(25)", (
-        Field("float", "wrench_torque", "out", C.O_WHAT, 3, "N m", "estimated interaction wrench on the environment, torque, FRD"),
-        Field("float", "wrench_force", "out", C.O_WHAT + 3, 3, "N", "estimated interaction wrench on the environment, force, FRD"),
-        Field("double", "force_normal_N", "out", C.O_FEST, 1, "N", "estimated normal force on the surface"),
-        Field("float", "h_obs", "out", C.O_HOBS, 1, "", "H_obs, eq. (29)"),
-        Field("float", "d2_J", "out", C.O_D2, 1, "J", "observer dissipation over the last period (D2)"),
-        Field("float", "port_energy_J", "out", C.O_E2, 1, "J", "energy the observer port drew from the tank (E2)"),
-    )),
-    TopicSpec("energy_tank", "the energy tank (34)-(37) and the controller storage", (
-        Field("double", "energy_J", "out", C.O_ET, 1, "J", "tank energy E_t"),
-        Field("uint8_t", "alpha", "out", C.O_ALPHA, 1, "", "alpha of eq. (36): 1 port open"),
-        Field("uint8_t", "beta", "out", C.O_BETA, 1, "", "beta of eq. (35): 1 tank accepts energy"),
-        Field("float", "d1_J", "out", C.O_D1, 1, "J", "damper dissipation over the last period (D1)"),
-        Field("float", "port_energy_J", "out", C.O_E1, 1, "J", "energy the tracking port drew (E1, incl. saturation/lag residual)"),
-        Field("float", "reference_move_J", "out", C.O_HREF, 1, "J", "energy paid for command-frame moves"),
-        Field("uint8_t", "reference_held", "out", C.O_REFHELD, 1, "", "1: the tank could not pay a command-frame move"),
-        Field("float", "h_cl_J", "out", C.O_HCL, 1, "J", "H_cl, eq. (17), measured state"),
-        Field("float", "h_spr_J", "out", C.O_HSPR, 1, "J", "H_spr, eq. (12)"),
-        Field("double", "unbooked_J", "out", C.O_UNBOOKED, 1, "J", "cumulative port energy the tank could not pay (0 unless rotors saturate at E-)"),
-    )),
-    TopicSpec("rotors", "allocation and what was sent to the rotors", (
-        Field("float", "thrust_N", "out", C.O_LAM, 6, "N", "allocated rotor thrusts"),
-        Field("double", "command", "out", C.O_CMD, 6, "1", "normalised rotor commands in [0, 1] (SET_ACTUATOR_CONTROL_TARGET)"),
-        Field("uint8_t", "saturation", "out", C.O_SAT, 1, "", "bitmask of rotors held at a thrust limit (bit i: rotor i+1)"),
-    )),
-    TopicSpec("sim_truth_state", "SIMULATION TRUTH: the plant's true state", (
-        Field("float", "position", "truth", TR_POS, 3, "m", "true CoM position, NED"),
-        Field("float", "q", "truth", TR_QUAT, 4, "1", "true attitude w, x, y, z"),
-        Field("float", "velocity", "truth", TR_VEL, 3, "m/s", "true velocity, NED"),
-        Field("float", "angular_velocity", "truth", TR_W, 3, "rad/s", "true angular velocity, FRD"),
-    ), truth=True),
-    TopicSpec("sim_truth_contact", "SIMULATION TRUTH: contact and environment port", (
-        Field("double", "normal_force_N", "truth", TR_FN, 1, "N", "true wall normal force along the contact normal"),
-        Field("double", "env_power_W", "truth", TR_PENV, 1, "W", "power the environment delivers to the vehicle"),
-        Field("double", "env_energy_J", "truth", TR_EENV, 1, "J", "its integral (energy injected by the environment)"),
-    ), truth=True),
-    TopicSpec("sim_truth_energy", "SIMULATION TRUTH: energies from the true state", (
-        Field("float", "kinetic_J", "truth", TR_KE, 1, "J", "true kinetic energy"),
-        Field("float", "spring_J", "truth", TR_HSPR, 1, "J", "spring energy at the true pose"),
-        Field("double", "storage_J", "truth", TR_STORAGE, 1, "J", "H_a of eq. (39) for the topology in use"),
-    ), truth=True),
-    TopicSpec("sim_truth_rotors", "SIMULATION TRUTH: delivered rotor thrusts", (
-        Field("float", "thrust_N", "truth", TR_LAM, 6, "N", "true rotor thrusts (after the motor lag)"),
-    ), truth=True),
-)
-
-NAMED_ROW_TOPICS = ROW_TOPICS
+def record_fields(dtype: np.dtype, src: str, *, prefix: str = "", offset: int = 0,
+                  path: tuple = ()) -> list[Field]:
+    """The fields of one record (nested sub-records flattened, see above)."""
+    out: list[Field] = []
+    for name in dtype.names:
+        fdt, off = dtype.fields[name][:2]
+        base, shape = (fdt.base, fdt.shape) if fdt.subdtype is not None else (fdt, ())
+        if base.names is not None:
+            if shape:
+                raise ValueError(f"{name}: arrays of sub-records are not supported in a log topic")
+            out += record_fields(base, src, prefix=f"{prefix}{name}_", offset=offset + off, path=path + (name,))
+            continue
+        count = int(np.prod(shape)) if shape else 1
+        out.append(Field(log_type(fdt), prefix + name, src, offset + off, count, base.str, path + (name,), shape))
+    return out
 
 
-def _unmapped_topics() -> tuple[TopicSpec, ...]:
-    """Columns added to the controller/plant layouts after this table was
-    written still get logged (as ``<src>_<column>`` doubles), until they are
-    given a name here; the tests insist that they are."""
-    used = {src: set() for src in SOURCES}
-    for t in NAMED_ROW_TOPICS:
-        for f in t.fields:
-            used[f.src].update(f.columns())
-    extra = {"controller_unmapped": [], "sim_truth_unmapped": []}
-    for src in ("x", "ref", "out", "truth"):
-        for c in range(SOURCE_WIDTH[src]):
-            if c not in used[src]:
-                topic = "sim_truth_unmapped" if src == "truth" else "controller_unmapped"
-                extra[topic].append(Field("double", f"{src}_{c}", src, c))
-    return tuple(TopicSpec(name, "columns without a name in flight_logs.layout", tuple(fields),
-                           truth=name.startswith("sim_truth"))
-                 for name, fields in extra.items() if fields)
+def group_topics(dtype: np.dtype, src: str, *, prefix: str = "", names: dict | None = None,
+                 docs: dict | None = None, truth: bool = False) -> tuple[TopicSpec, ...]:
+    """One topic per top-level group of ``dtype`` (each a sub-record), named
+    ``prefix + names.get(group, group)``."""
+    names, docs = names or {}, docs or {}
+    topics = []
+    for g in dtype.names:
+        gdt, off = dtype.fields[g][:2]
+        if gdt.names is None:
+            raise ValueError(f"{g}: every top-level field must be a group (a sub-record) to make topics")
+        topic = prefix + names.get(g, g)
+        topics.append(TopicSpec(topic, docs.get(topic, ""), tuple(record_fields(gdt, src, offset=off, path=(g,))),
+                                truth=truth))
+    return tuple(topics)
 
 
-#: link statistics, sampled once per batch (not per control period)
-LINK_TOPIC = TopicSpec("link_stats", "MAVLink link statistics (inproc: NaN/0)", (
-    Field("float", "rate_hz", "", 0, 1, "Hz", "state (ODOMETRY) receive rate"),
-    Field("float", "latency_ms", "", 0, 1, "ms", "state age when the controller read it"),
-    Field("uint32_t", "drops", "", 0, 1, "", "state messages lost (sequence gaps), total"),
-    Field("uint32_t", "bad_packets", "", 0, 1, "", "bad CRC / garbage / bad ids / bad values, total"),
-    Field("uint32_t", "received", "", 0, 1, "", "packets received, total"),
-    Field("uint32_t", "stale", "", 0, 1, "", "control periods without a fresh state, total"),
-))
-LINK_FIELDS = tuple(f.name for f in LINK_TOPIC.fields)
-
-#: source block -> number of columns in a FlightRecord
-SOURCE_WIDTH = {"t": 1, "phase": 1, "x": 13, "ref": C.R_SIZE, "out": C.O_SIZE, "truth": TR_SIZE}
+def plain_field(name: str, src: str, src_dtype, type: str | None = None) -> Field:
+    """A field that is a whole plain (non-structured) 1-D array, e.g. time."""
+    dt = np.dtype(src_dtype)
+    return Field(type or log_type(dt), name, src, 0, 1, dt.str)
 
 
-ROW_TOPICS = NAMED_ROW_TOPICS + _unmapped_topics()
-
-
-def topics(truth: bool) -> tuple[TopicSpec, ...]:
-    return tuple(t for t in ROW_TOPICS if truth or not t.truth)
+def dtype_from_topics(topics: dict[str, list[tuple[str, int, str]]], *, prefix: str = "") -> np.dtype | None:
+    """The inverse of :func:`group_topics` for one-level groups: a structured
+    dtype from ``{topic: [(field, count, ulog type), ...]}`` (the topics
+    starting with ``prefix``; float64 in memory, the ULog type as log hint).
+    None if there is no such topic."""
+    groups = []
+    for topic, fields in topics.items():
+        if not topic.startswith(prefix):
+            continue
+        sub = []
+        for name, count, t in fields:
+            el = np.dtype("f8", metadata=None if t == "double" else {"log": t})
+            sub.append((name, el, count) if count > 1 else (name, el))
+        groups.append((topic[len(prefix):], np.dtype(sub, align=True)))
+    return np.dtype(groups, align=True) if groups else None

@@ -4,11 +4,11 @@
 period (``run_inproc(..., sinks=[sink])`` or the MAVLink app).  It costs
 ~0.1 µs: rows stay in the FlightRecord, and every ``batch_s`` (default
 0.1 s) the pending rows are packed -- every topic of every row, in one
-compiled call (numba) -- into one buffer that the ULog writer's thread
-writes (:mod:`flight_logs.ulog`).  A crash loses at most
+compiled call (:mod:`flight_logs.packer`) -- into one buffer that the ULog
+writer's thread writes (:mod:`flight_logs.ulog`).  A crash loses at most
 ``batch_s + flush_interval_s`` of flight (0.35 s by default).
 
-What a log holds (see :mod:`flight_logs.layout` for every field):
+What a log holds (see :mod:`offboard.flightlog.topics`: derived from the records):
 
 * data, at control rate: ``state``, ``reference``, ``controller_wrench``,
   ``observer``, ``energy_tank``, ``rotors``; in simulation also the plant's
@@ -43,19 +43,17 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from flight_logs import layout, toml_text
-from offboard._jit import njit
+from flight_logs import toml_text
+from flight_logs.packer import RowPacker
 from flight_logs.tlog import TLogWriter
 from flight_logs.ulog import ULogWriter, _info_payload, _msg
+
+from . import topics as layout
 
 __all__ = ["ULogSink", "open_flight_log", "open_tlog", "log_file_name", "config_parameters",
            "software_version"]
 
 _log = logging.getLogger(__name__)
-
-_NP_TYPES = {"double": "<f8", "float": "<f4", "uint8_t": "u1", "uint32_t": "<u4",
-             "int32_t": "<i4", "uint64_t": "<u8"}
-
 
 # ---------------------------------------------------------------------------
 # naming, version, config as parameters
@@ -140,7 +138,7 @@ def config_parameters(cfg) -> tuple[dict[str, int | float], dict[str, str]]:
     Dotted keys (``controller.rate_hz``); lists expanded as ``key_0, key_1...``;
     bools as 0/1.  ULog stores parameters as float32: the exact values are in
     the ``config_toml`` info."""
-    from offboard.config import flatten, to_dict
+    from ..config import flatten, to_dict
     params: dict[str, int | float] = {}
     infos: dict[str, str] = {}
     for key, value in flatten(to_dict(cfg)).items():
@@ -204,110 +202,16 @@ class _FlightWriter(ULogWriter):
             self._reject(f"info {key!r}", e)
 
 
-# kinds of a packed element
-_K_F8, _K_F4, _K_U1, _K_U4, _K_TS = 0, 1, 2, 3, 4
-_KIND = {"double": _K_F8, "float": _K_F4, "uint8_t": _K_U1, "uint32_t": _K_U4}
-_SRC = {name: k for k, name in enumerate(layout.SOURCES)}
-SIM_TRUTH_COLUMNS = range(layout.SOURCE_WIDTH["truth"])
-SOURCE_REF, SOURCE_OUT = layout.SOURCE_WIDTH["ref"], layout.SOURCE_WIDTH["out"]
+def _warm_up(packer: RowPacker, truth) -> None:
+    """Compile / load the packing kernel now, not at the first row."""
+    from ..flight import FlightRecord
+    rec = FlightRecord(truth, capacity=1)
+    rec.n = 1
+    packer.pack(_blocks(rec, packer), 0, 1)
 
 
-@njit
-def _pack_rows(raw, a, b, t, phase, x, ref, out, truth, plan):
-    """Fill ``raw[0:b-a]`` (one row bundle per line, headers preset) from
-    FlightRecord rows [a, b).  ``plan``: (src, col, byte offset, kind) per
-    element.  Little-endian byte copies through 1-element views, so fields
-    need no alignment (ULog is packed)."""
-    f8 = np.empty(1, np.float64)
-    f8b = f8.view(np.uint8)
-    f4 = np.empty(1, np.float32)
-    f4b = f4.view(np.uint8)
-    u8 = np.empty(1, np.uint64)
-    u8b = u8.view(np.uint8)
-    u4 = np.empty(1, np.uint32)
-    u4b = u4.view(np.uint8)
-    nt = truth.shape[1]
-    for r in range(b - a):
-        i = a + r
-        line = raw[r]
-        u8[0] = np.uint64(np.rint(t[i] * 1e6))
-        for k in range(plan.shape[0]):
-            src = plan[k, 0]
-            col = plan[k, 1]
-            off = plan[k, 2]
-            kind = plan[k, 3]
-            if kind == 4:
-                for j in range(8):
-                    line[off + j] = u8b[j]
-                continue
-            if src == 0:
-                v = t[i]
-            elif src == 1:
-                v = float(phase[i])
-            elif src == 2:
-                v = x[i, col]
-            elif src == 3:
-                v = ref[i, col]
-            elif src == 4:
-                v = out[i, col]
-            else:
-                v = truth[i, col] if col < nt else np.nan
-            if kind == 0:
-                f8[0] = v
-                for j in range(8):
-                    line[off + j] = f8b[j]
-            elif kind == 1:
-                f4[0] = v
-                for j in range(4):
-                    line[off + j] = f4b[j]
-            elif kind == 2:
-                line[off] = np.uint8(v) if v >= 0.0 and v < 256.0 else np.uint8(0)
-            else:
-                u4[0] = np.uint32(v) if v >= 0.0 and v < 4294967296.0 else np.uint32(0)
-                for j in range(4):
-                    line[off + j] = u4b[j]
-
-
-class _RowPacker:
-    """FlightRecord rows [a, b) -> the bytes of one ULog 'D' message per topic
-    per row, interleaved row by row, in one compiled call per batch."""
-
-    def __init__(self, specs, ulog_topics, capacity: int):
-        self.heads = []        # (offset, header bytes: uint16 size, 'D', uint16 msg_id)
-        plan = []
-        off = 0
-        for spec, topic in zip(specs, ulog_topics):
-            self.heads.append((off, topic._head))
-            off += len(topic._head)
-            plan.append((0, 0, off, _K_TS))
-            off += 8
-            for f in spec.fields:
-                kind = _KIND[f.type]
-                size = np.dtype(_NP_TYPES[f.type]).itemsize
-                for c in f.columns():
-                    plan.append((_SRC[f.src], c, off, kind))
-                    off += size
-        self.itemsize = off
-        self.plan = np.asarray(plan, np.int64)
-        self._alloc(capacity)
-
-    def _alloc(self, capacity: int) -> None:
-        self.raw = np.zeros((capacity, self.itemsize), np.uint8)
-        for off, head in self.heads:
-            self.raw[:, off:off + len(head)] = np.frombuffer(head, np.uint8)
-
-    def warm_up(self) -> None:
-        from offboard.flight import FlightRecord
-        rec = FlightRecord(len(SIM_TRUTH_COLUMNS), capacity=1)
-        rec.append(0.0, 0, np.zeros(13), np.zeros(SOURCE_REF), np.zeros(SOURCE_OUT))
-        self.pack(rec, 0, 1)
-
-    def pack(self, rec, a: int, b: int) -> bytes:
-        n = b - a
-        if n > self.raw.shape[0]:
-            self._alloc(max(n, 2 * self.raw.shape[0]))
-        _pack_rows(self.raw, a, b, rec.t, rec.phase, rec.x, rec.ref, rec.out, rec.truth, self.plan)
-        return self.raw[:n].tobytes()
+def _blocks(rec, packer: RowPacker) -> list:
+    return [getattr(rec, name) for name in packer.sources]
 
 
 class ULogSink:

@@ -1,0 +1,231 @@
+"""Read a flight log back: pyulog -> the FlightRecord arrays the flight had,
+plus its config, scenario and metadata, so that the very same
+``summarize`` (and a replay of the controller) can run on it.
+
+A log cut by a crash reads up to the cut, with a warning; every problem a
+user can cause (missing file, not a ULog, not one of ours) is a
+:class:`LogError` with a one-line message.
+"""
+from __future__ import annotations
+
+import contextlib
+import copy
+import io
+import json
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flight_logs import layout
+
+__all__ = ["LogError", "LoggedFlight", "open_ulog", "read_flight", "summary_from_log"]
+
+
+class LogError(Exception):
+    """A log that cannot be used; the message is one line."""
+
+
+def open_ulog(path: str | os.PathLike, topics: list[str] | None = None):
+    """pyulog.ULog of ``path`` (pyulog's own prints are swallowed)."""
+    import pyulog
+    p = os.fspath(path)
+    if not os.path.exists(p):
+        raise LogError(f"{p}: no such file")
+    if os.path.isdir(p):
+        raise LogError(f"{p}: is a directory, not a log file")
+    try:
+        with open(p, "rb") as fh:
+            head = fh.read(16)
+    except OSError as e:
+        raise LogError(f"{p}: cannot read ({e.strerror})") from None
+    if len(head) < 7 or head[:7] != b"ULog\x01\x12\x35":
+        raise LogError(f"{p}: not a ULog file")
+    if len(head) < 16:
+        raise LogError(f"{p}: ULog file cut inside its header (empty log)")
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            return pyulog.ULog(p, topics)
+    except Exception as e:
+        raise LogError(f"{p}: cannot parse the ULog file ({e})") from None
+
+
+@dataclass
+class LoggedFlight:
+    path: str
+    record: object                  # offboard.flight.FlightRecord
+    cfg: object                     # offboard.config.Config (effective, exact)
+    scenario: object                # offboard.mission.Scenario (effective)
+    info: dict
+    params: dict
+    rate_hz: float
+    sim_truth: bool
+    closed: bool                    # False: the flight was cut (crash, kill, power loss)
+    messages: list = field(default_factory=list)   # (t_s, level, text)
+    link: dict = field(default_factory=dict)       # link_stats field -> array (+ "t_s")
+    warnings: list = field(default_factory=list)
+    recorded_summary: dict | None = None           # what the flight printed, if closed cleanly
+    ulog: object = None
+
+    @property
+    def n(self) -> int:
+        return self.record.n
+
+    @property
+    def phase_names(self) -> list[str]:
+        return [p.name for p in self.scenario.phases]
+
+    @property
+    def duration_s(self) -> float:
+        return self.n / self.rate_hz
+
+    @property
+    def scenario_name(self) -> str:
+        return str(self.info.get("scenario", self.scenario.name))
+
+
+def _joined(ulog, key: str) -> str | None:
+    chunks = ulog.msg_info_multiple_dict.get(key)
+    return "".join(chunks[-1]) if chunks else None
+
+
+def read_flight(path: str | os.PathLike) -> LoggedFlight:
+    """The flight in ``path`` (a ``hexa`` ULog).  Raises LogError."""
+    from offboard.config import ConfigError, config_from_dict
+    from offboard.flight import FlightRecord
+    from offboard.mission import _build_scenario
+    from offboard.sim import TR_SIZE
+
+    p = os.fspath(path)
+    u = open_ulog(p)
+    info = dict(u.msg_info_dict)
+    if "hexa_log_format" not in info:
+        raise LogError(f"{p}: a ULog file, but not a hexa flight log (no 'hexa_log_format' info); "
+                       "'hexa log export' still converts it")
+    if int(info["hexa_log_format"]) > layout.FORMAT_VERSION:
+        raise LogError(f"{p}: log format {info['hexa_log_format']} is newer than this reader "
+                       f"({layout.FORMAT_VERSION}); update hexa")
+    try:
+        cfg = config_from_dict(tomllib.loads(_joined(u, "config_toml") or ""))
+        sc = _build_scenario(tomllib.loads(_joined(u, "scenario_toml") or ""))
+    except (tomllib.TOMLDecodeError, ConfigError) as e:
+        raise LogError(f"{p}: the config/scenario stored in the log is unusable ({e})") from None
+    rate = float(info.get("control_rate_hz", cfg.controller.rate_hz))
+    truth = bool(info.get("sim_truth", 0))
+    closed = bool(info.get("log_closed", 0))
+    warnings: list[str] = []
+
+    data = {d.name: d.data for d in u.data_list if d.multi_id == 0}
+    if "state" not in data:
+        raise LogError(f"{p}: no control period in the log " + (
+            "(the flight ended before its first one)" if closed else
+            "(the flight was cut before its first record reached the disk)"))
+    specs = [s for s in layout.topics(truth)]
+    missing = [s.name for s in specs if s.name not in data]
+    if missing:
+        warnings.append(f"topic(s) {', '.join(missing)} missing (older log format or damaged); "
+                        "their columns read as NaN")
+    specs = [s for s in specs if s.name in data]
+    lengths = {s.name: len(data[s.name]["timestamp"]) for s in specs}
+    n = min(lengths.values())
+    if max(lengths.values()) != n:
+        warnings.append("the last control period is incomplete (file cut mid-record); it is ignored")
+    ts = data["state"]["timestamp"][:n]
+    for s in specs:
+        if not np.array_equal(data[s.name]["timestamp"][:n], ts):
+            warnings.append(f"topic {s.name} is out of step with 'state'; the log is damaged")
+
+    rec = FlightRecord(TR_SIZE, capacity=n)
+    for name in ("x", "ref", "out"):
+        getattr(rec, name)[:] = np.nan
+    absent = []
+    for s in specs:
+        d = data[s.name]
+        for f in s.fields:
+            block = getattr(rec, f.src)
+            for j, c in enumerate(f.columns()):
+                key = f.name if f.count == 1 else f"{f.name}[{j}]"
+                if key not in d:
+                    absent.append(f"{s.name}.{key}")
+                    continue
+                col = d[key][:n]
+                if block.ndim == 1:
+                    block[:n] = col
+                else:
+                    block[:n, c] = col
+    if absent:
+        warnings.append(f"{len(absent)} field(s) missing, read as NaN: {', '.join(absent[:5])}")
+    rec.n = n
+
+    if not closed:
+        warnings.append(f"the log was not closed: the flight was cut (crash, kill, power loss) "
+                        f"after t = {rec.t[n - 1]:.3f} s; reading up to there")
+    if u.file_corruption:
+        warnings.append("pyulog found damaged data (skipped)")
+    if u.dropouts:
+        total = sum(d.duration for d in u.dropouts)
+        warnings.append(f"{len(u.dropouts)} dropout(s), {total} ms in total: the writer could not keep up")
+    if n > 1:
+        gaps = np.count_nonzero(np.diff(rec.t[:n]) > 1.5 / rate)
+        if gaps:
+            warnings.append(f"{gaps} gap(s) in the control-rate data")
+
+    messages = [(m.timestamp / 1e6, m.log_level_str(), m.message) for m in u.logged_messages]
+    link = {}
+    if layout.LINK_TOPIC.name in data:
+        d = data[layout.LINK_TOPIC.name]
+        link = {"t_s": d["timestamp"] / 1e6, **{k: d[k] for k in layout.LINK_FIELDS if k in d}}
+    recorded = None
+    text = _joined(u, "summary_json")
+    if text:
+        try:
+            recorded = json.loads(text)
+        except ValueError:
+            warnings.append("the summary recorded at the end of the flight is unreadable")
+    return LoggedFlight(path=p, record=rec, cfg=cfg, scenario=sc, info=info,
+                        params=dict(u.initial_parameters), rate_hz=rate, sim_truth=truth,
+                        closed=closed, messages=messages, link=link, warnings=warnings,
+                        recorded_summary=recorded, ulog=u)
+
+
+def summary_from_log(flight: LoggedFlight) -> dict:
+    """The summary of SPEC.md recomputed from the log, with the same code as
+    ``hexa sim`` (:func:`flight_logs.summary.summarize`).  Without simulation
+    truth (a real flight) the passivity figures are None: they need the
+    power the environment delivered."""
+    from flight_logs.summary import summarize
+    from offboard.sim import series_from_record
+
+    cfg, info = flight.cfg, flight.info
+    Ts = 1.0 / flight.rate_hz
+    # the scenario's periods; what a flight loop adds after them (the MAVLink
+    # app's exit hold) is not the scenario's, as in the flight's own summary
+    n = min(int(round(flight.scenario.duration_s / Ts)), flight.n)
+    wall = info.get("wall_time_s", info.get("recorder_wall_time_s"))
+    meta = {"scenario": flight.scenario_name, "transport": info.get("transport"),
+            "lockstep": bool(info.get("lockstep", 0)), "sim_time_s": n * Ts,
+            "wall_time_s": wall, "real_time_factor": n * Ts / wall if wall else None,
+            "control_rate_hz": flight.rate_hz, "tank_topology": cfg.tank.topology}
+    first = copy.copy(flight.record)     # same arrays, first n rows
+    first.n = n
+    series = series_from_record(first, flight.phase_names, cfg.tank.enabled)
+    with np.errstate(invalid="ignore"):
+        s = summarize(series, tank_enabled=cfg.tank.enabled, meta=meta)
+    if not flight.sim_truth:
+        s["passivity"] = {"max_energy_excess_J": None, "active_generation_s": None,
+                          "final_energy_excess_J": None}
+        for ph in s["phases"]:
+            for k in ("force_rms_error_N", "estimate_rms_error_N", "force_true_mean_N"):
+                v = ph.get(k)
+                if v is None or (isinstance(v, float) and not math.isfinite(v)):
+                    ph[k] = None
+    # what the flight knew and the log cannot recompute (more meta from the app)
+    copied = [k for k in (flight.recorded_summary or {}) if k not in s and k != "log_path"]
+    for k in copied:
+        s[k] = flight.recorded_summary[k]
+    if copied:
+        s["keys_from_flight_summary"] = copied
+    s["log_path"] = flight.path
+    return s
