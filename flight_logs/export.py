@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from flight_logs.reader import _joined, open_ulog
+from flight_logs.reader import joined_info, open_ulog
 
 __all__ = ["export_csv"]
 
@@ -56,7 +56,7 @@ def export_csv(path: str | Path, out_dir: str | Path) -> list[Path]:
             w.writerow([k, v])
     written.append(p)
     for key, suffix in (("config_toml", "config.toml"), ("scenario_toml", "scenario.toml")):
-        text = _joined(u, key)
+        text = joined_info(u, key)
         if text:
             p = out / f"{stem}_{suffix}"
             p.write_text(text)

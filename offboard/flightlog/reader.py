@@ -1,6 +1,10 @@
-"""Read a flight log back: pyulog -> the FlightRecord arrays the flight had,
-plus its config, scenario and metadata, so that the very same
-``summarize`` (and a replay of the controller) can run on it.
+"""Read a flight log back: the ULog's topics (by name, :mod:`flight_logs.reader`)
+-> the FlightRecord the flight had (the records' fields, by the same derived
+layout the recorder wrote, :mod:`offboard.flightlog.topics`), plus its config,
+scenario and metadata, so that the very same ``summarize`` (and a replay of
+the controller) can run on it.  The truth rows get a dtype made from the
+log's ``sim_truth_*`` topics: the flight stack reads the harness's truth by
+name and never imports its declaration.
 
 A log cut by a crash reads up to the cut, with a warning; every problem a
 user can cause (missing file, not a ULog, not one of ours) is a
@@ -8,9 +12,7 @@ user can cause (missing file, not a ULog, not one of ours) is a
 """
 from __future__ import annotations
 
-import contextlib
 import copy
-import io
 import json
 import math
 import os
@@ -19,37 +21,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flight_logs import layout
+from flight_logs.layout import dtype_from_topics
+from flight_logs.reader import LogError, joined_info, open_ulog, topic_arrays, topic_fields
 
-__all__ = ["LogError", "LoggedFlight", "open_ulog", "read_flight", "summary_from_log"]
+from . import topics as layout
 
-
-class LogError(Exception):
-    """A log that cannot be used; the message is one line."""
-
-
-def open_ulog(path: str | os.PathLike, topics: list[str] | None = None):
-    """pyulog.ULog of ``path`` (pyulog's own prints are swallowed)."""
-    import pyulog
-    p = os.fspath(path)
-    if not os.path.exists(p):
-        raise LogError(f"{p}: no such file")
-    if os.path.isdir(p):
-        raise LogError(f"{p}: is a directory, not a log file")
-    try:
-        with open(p, "rb") as fh:
-            head = fh.read(16)
-    except OSError as e:
-        raise LogError(f"{p}: cannot read ({e.strerror})") from None
-    if len(head) < 7 or head[:7] != b"ULog\x01\x12\x35":
-        raise LogError(f"{p}: not a ULog file")
-    if len(head) < 16:
-        raise LogError(f"{p}: ULog file cut inside its header (empty log)")
-    try:
-        with contextlib.redirect_stdout(io.StringIO()):
-            return pyulog.ULog(p, topics)
-    except Exception as e:
-        raise LogError(f"{p}: cannot parse the ULog file ({e})") from None
+__all__ = ["LogError", "LoggedFlight", "read_flight", "summary_from_log"]
 
 
 @dataclass
@@ -93,10 +70,9 @@ def _joined(ulog, key: str) -> str | None:
 
 def read_flight(path: str | os.PathLike) -> LoggedFlight:
     """The flight in ``path`` (a ``hexa`` ULog).  Raises LogError."""
-    from offboard.config import ConfigError, config_from_dict
-    from offboard.flight import FlightRecord
-    from offboard.mission import _build_scenario
-    from offboard.sim import TR_SIZE
+    from ..config import ConfigError, config_from_dict
+    from ..flight import FlightRecord
+    from ..mission import _build_scenario
 
     p = os.fspath(path)
     u = open_ulog(p)
@@ -108,8 +84,8 @@ def read_flight(path: str | os.PathLike) -> LoggedFlight:
         raise LogError(f"{p}: log format {info['hexa_log_format']} is newer than this reader "
                        f"({layout.FORMAT_VERSION}); update hexa")
     try:
-        cfg = config_from_dict(tomllib.loads(_joined(u, "config_toml") or ""))
-        sc = _build_scenario(tomllib.loads(_joined(u, "scenario_toml") or ""))
+        cfg = config_from_dict(tomllib.loads(joined_info(u, "config_toml") or ""))
+        sc = _build_scenario(tomllib.loads(joined_info(u, "scenario_toml") or ""))
     except (tomllib.TOMLDecodeError, ConfigError) as e:
         raise LogError(f"{p}: the config/scenario stored in the log is unusable ({e})") from None
     rate = float(info.get("control_rate_hz", cfg.controller.rate_hz))
@@ -117,12 +93,13 @@ def read_flight(path: str | os.PathLike) -> LoggedFlight:
     closed = bool(info.get("log_closed", 0))
     warnings: list[str] = []
 
-    data = {d.name: d.data for d in u.data_list if d.multi_id == 0}
+    data = topic_arrays(u)
     if "state" not in data:
         raise LogError(f"{p}: no control period in the log " + (
             "(the flight ended before its first one)" if closed else
             "(the flight was cut before its first record reached the disk)"))
-    specs = [s for s in layout.topics(truth)]
+    truth_dtype = dtype_from_topics(topic_fields(u), prefix=layout.TRUTH_PREFIX) if truth else None
+    specs = list(layout.row_topics(truth_dtype))
     missing = [s.name for s in specs if s.name not in data]
     if missing:
         warnings.append(f"topic(s) {', '.join(missing)} missing (older log format or damaged); "
@@ -137,24 +114,17 @@ def read_flight(path: str | os.PathLike) -> LoggedFlight:
         if not np.array_equal(data[s.name]["timestamp"][:n], ts):
             warnings.append(f"topic {s.name} is out of step with 'state'; the log is damaged")
 
-    rec = FlightRecord(TR_SIZE, capacity=n)
-    for name in ("x", "ref", "out"):
-        getattr(rec, name)[:] = np.nan
+    rec = FlightRecord(truth_dtype, capacity=max(n, 1))
+    for name in ("meas", "ref", "out"):
+        getattr(rec, name)[...] = np.nan
     absent = []
     for s in specs:
         d = data[s.name]
         for f in s.fields:
-            block = getattr(rec, f.src)
-            for j, c in enumerate(f.columns()):
-                key = f.name if f.count == 1 else f"{f.name}[{j}]"
-                if key not in d:
-                    absent.append(f"{s.name}.{key}")
-                    continue
-                col = d[key][:n]
-                if block.ndim == 1:
-                    block[:n] = col
-                else:
-                    block[:n, c] = col
+            if f.name not in d:
+                absent.append(f"{s.name}.{f.name}")
+                continue
+            f.put(getattr(rec, f.src), d[f.name][:n], n)
     if absent:
         warnings.append(f"{len(absent)} field(s) missing, read as NaN: {', '.join(absent[:5])}")
     rec.n = n
@@ -178,7 +148,7 @@ def read_flight(path: str | os.PathLike) -> LoggedFlight:
         d = data[layout.LINK_TOPIC.name]
         link = {"t_s": d["timestamp"] / 1e6, **{k: d[k] for k in layout.LINK_FIELDS if k in d}}
     recorded = None
-    text = _joined(u, "summary_json")
+    text = joined_info(u, "summary_json")
     if text:
         try:
             recorded = json.loads(text)
@@ -196,7 +166,8 @@ def summary_from_log(flight: LoggedFlight) -> dict:
     truth (a real flight) the passivity figures are None: they need the
     power the environment delivered."""
     from flight_logs.summary import summarize
-    from offboard.sim import series_from_record
+
+    from ..flight import series_from_record
 
     cfg, info = flight.cfg, flight.info
     Ts = 1.0 / flight.rate_hz
@@ -210,7 +181,7 @@ def summary_from_log(flight: LoggedFlight) -> dict:
             "control_rate_hz": flight.rate_hz, "tank_topology": cfg.tank.topology}
     first = copy.copy(flight.record)     # same arrays, first n rows
     first.n = n
-    series = series_from_record(first, flight.phase_names, cfg.tank.enabled)
+    series = series_from_record(first, flight.phase_names)
     with np.errstate(invalid="ignore"):
         s = summarize(series, tank_enabled=cfg.tank.enabled, meta=meta)
     if not flight.sim_truth:

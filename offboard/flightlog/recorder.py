@@ -214,16 +214,24 @@ def _blocks(rec, packer: RowPacker) -> list:
     return [getattr(rec, name) for name in packer.sources]
 
 
+def _any_finite(a) -> bool:
+    """Any float of a structured array (nested too) finite?"""
+    if a.dtype.names is None:
+        return bool(np.isfinite(a).any())
+    return any(_any_finite(a[name]) for name in a.dtype.names)
+
+
 class ULogSink:
     """Streams a flight into a ULog file; see the module docstring.
 
     ``path``: the .ulg file (:meth:`for_flight` / :func:`open_flight_log`
     name it in a log dir).  ``cfg``/``scenario``: what is flown; the
     scenario's ``[config]`` table is applied on top of ``cfg`` as the flight
-    loop does.  ``sim_truth``: log the FlightRecord's truth columns (``TR_*``)
-    as ``sim_truth_*`` topics; None (default) decides on the first batch
-    (0.1 s): truth is logged if the record has any there (a real flight's
-    truth columns are NaN).  ``link_stats``: a callable returning a mapping
+    loop does.  ``truth``: the dtype of the truth rows the harness records
+    beside the flight (None: a real flight; no truth topics).  ``sim_truth``:
+    log the FlightRecord's truth rows as ``sim_truth_<group>`` topics; None
+    (default) decides on the first batch (0.1 s): truth is logged if the
+    record has any there (a real flight's truth rows are NaN).  ``link_stats``: a callable returning a mapping
     (or dataclass/object) with any of ``rate_hz, latency_ms, drops,
     bad_packets, received, stale``; called on the control thread once per
     batch.  ``tlog``: also open ``<same name>.tlog`` as :attr:`tlog` for the
@@ -235,17 +243,19 @@ class ULogSink:
     """
 
     def __init__(self, path: str | os.PathLike, cfg, scenario, *, rate_hz: float | None = None,
-                 transport: str = "inproc", lockstep: bool = True, sim_truth: bool | None = None,
+                 transport: str = "inproc", lockstep: bool = True, truth=None, sim_truth: bool | None = None,
                  link_stats: Callable[[], Any] | None = None, tlog: bool = False,
                  batch_s: float = 0.1, flush_interval_s: float = 0.25,
                  max_buffer_bytes: int = 16 << 20, on_warning: Callable[[str], None] | None = None,
                  sys_name: str = "hexa-interaction", start_time: float | None = None):
-        from offboard.sim import effective_config
+        from offboard.mission import effective_config
         self.cfg = cfg = _redacted(effective_config(cfg, scenario))
         self.scenario = scenario
         self.path = os.fspath(path)
         self.rate_hz = float(rate_hz or cfg.controller.rate_hz)
-        self.sim_truth = sim_truth      # None until decided
+        self.truth_dtype = truth
+        self.sim_truth = sim_truth if truth is not None else False     # None until decided
+        sim_truth = self.sim_truth
         self._warn_cb = on_warning if on_warning is not None else _log.warning
         self._warned: set[str] = set()
         self._link_stats = link_stats
@@ -290,14 +300,18 @@ class ULogSink:
             w.add_info(k, v)
         # every topic is declared (a declared topic without data costs nothing);
         # the truth topics get data only if the flight has truth
-        specs = layout.topics(True)
+        specs = layout.row_topics(truth)
         topics = [w.add_topic(spec.name, spec.ulog_fields()) for spec in specs]
         self._link_topic = w.add_topic(layout.LINK_TOPIC.name, layout.LINK_TOPIC.ulog_fields())
         cap = self._batch + 1
-        self._packers = {True: _RowPacker(specs, topics, cap),
-                         False: _RowPacker(*zip(*[(sp, tp) for sp, tp in zip(specs, topics) if not sp.truth]), cap)}
-        self._packers[True].warm_up()   # compile / load the kernel now, not at the first row
+        plain = [(sp, tp) for sp, tp in zip(specs, topics) if not sp.truth]
+        self._packers = {False: RowPacker(*zip(*plain), layout.SOURCES[:-1], cap)}
+        if truth is not None:
+            self._packers[True] = RowPacker(specs, topics, layout.SOURCES, cap)
+        for p in self._packers.values():   # compile / load the kernels now, not at the first row
+            _warm_up(p, truth)
         self._packer = self._packers[bool(sim_truth)]
+        self._nan_truth = None
         w.start()
         self.tlog: TLogWriter | None = None
         if tlog:
@@ -365,11 +379,10 @@ class ULogSink:
         w = self._writer
         t_last = int(round(float(rec.t[b - 1]) * 1e6))
         if self.sim_truth is None:
-            tr = rec.truth[a:b]
-            self.sim_truth = bool(tr.size and np.isfinite(tr).any())
+            self.sim_truth = rec.truth is not None and _any_finite(rec.truth[a:b])
             self._packer = self._packers[self.sim_truth]
             self._truth_infos(lambda k, v: w.info_late(k, v, t_last))
-        w.write_packed(self._packer.pack(rec, a, b), t_last)
+        w.write_packed(self._packer.pack(self._blocks(rec, b), a, b), t_last)
         ph = rec.phase[a:b]
         if ph[0] != self._last_phase or ph[-1] != ph[0]:
             prev = np.r_[self._last_phase, ph[:-1]]
@@ -386,6 +399,16 @@ class ULogSink:
         self._a = b
         self._next = b - 1 + self._batch
         self._wall1 = time.perf_counter()
+
+    def _blocks(self, rec, b: int) -> list:
+        """The record's arrays the packer reads; truth asked for but absent
+        from the record (no truth source) is logged as NaN."""
+        blocks = _blocks(rec, self._packer)
+        if "truth" in self._packer.sources and rec.truth is None:
+            if self._nan_truth is None or len(self._nan_truth) < b:
+                self._nan_truth = np.full(max(b, 2 * rec.cap), np.nan, self.truth_dtype)
+            blocks[-1] = self._nan_truth
+        return blocks
 
     def _link_values(self) -> list:
         stats: Mapping | None = None

@@ -2,7 +2,7 @@
 
 The controller (:class:`offboard.control.controller.Controller`) is rebuilt
 from the exact config stored in the log and fed, period by period, the
-logged state ``x`` and reference.  For a lockstep simulation the outputs
+logged measured state and reference.  For a lockstep simulation the outputs
 must match the logged ones bit for bit (commands are logged as doubles;
 float32 fields are compared after the same float32 rounding the recorder
 applied), since the controller is deterministic.  A difference means the
@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flight_logs import layout
-from flight_logs.reader import LoggedFlight
+from flight_logs.layout import NP_TYPES
 
-_NP = {"double": np.float64, "float": np.float32, "uint8_t": np.uint8}
+from . import topics as layout
+from .reader import LoggedFlight
 
 
 @dataclass
@@ -46,27 +46,28 @@ class ReplayResult:
 
 def replay(flight: LoggedFlight) -> ReplayResult:
     """Run the controller over the logged inputs; compare every output field."""
-    from offboard.control.controller import Controller, O_SIZE
+    from ..control.controller import Controller
+    from ..control.records import MEASURED, OUTPUTS, REFERENCE, new
 
     rec = flight.record
     n = rec.n
     ctl = Controller(flight.cfg, flight.rate_hz, rotors_spinning=not flight.scenario.initial.on_ground)
-    x = np.ascontiguousarray(rec.x[:n])
-    ref = np.ascontiguousarray(rec.ref[:n])
-    out = np.empty((n, O_SIZE))
+    meas, ref = new(MEASURED), new(REFERENCE)
+    out = new(OUTPUTS, n)
     for k in range(n):
-        out[k] = ctl.step(x[k], ref[k])
+        meas[...] = rec.meas[k]
+        ref[...] = rec.ref[k]
+        out[k] = ctl.step(meas, ref)
     t = rec.t[:n]
     diffs = []
     commands = None
-    for spec in layout.ROW_TOPICS:
+    for spec in layout.row_topics():
         for f in spec.fields:
             if f.src != "out":
                 continue
-            cols = list(f.columns())
             with np.errstate(invalid="ignore", over="ignore"):
-                mine = out[:, cols].astype(_NP[f.type]).astype(np.float64)   # as the recorder stored it
-            logged = rec.out[:n, cols]
+                mine = f.get(out).astype(NP_TYPES[f.type]).astype(np.float64)   # as the recorder stored it
+            logged = f.get(rec.out[:n])
             same = (mine == logged) | (np.isnan(mine) & np.isnan(logged))
             bad = ~np.all(same, axis=1)
             with np.errstate(invalid="ignore"):

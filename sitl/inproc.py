@@ -1,6 +1,6 @@
 """In-process closed loop: the plant's physics and the flight computer in one
 process, the controller at its rate under zero-order hold, physics at
->= 1 kHz, run as compiled chunks (``sim_fast.fly_periods``).  What crosses
+>= 1 kHz, run as compiled chunks (``sitl.loop.fly_periods``).  What crosses
 the boundary goes through the very ODOMETRY and actuator encodings the link
 uses, so a lockstep flight over a real link is identical.
 """
@@ -12,24 +12,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from sitl.physics.sensors import FusedStateSensor
-from sitl.physics.vehicle import Q_LAM_MAX, Plant
+from sitl.physics.vehicle import Q_LAM_MAX
 from flight_logs.summary import summarize
 
-from .config import Config, VehicleConfig, build, config_from_dict, deep_merge, to_dict
-from .flight import FlightComputer, FlightRecord, series_from_record  # noqa: F401 - re-exported
-from .geometry import euler_to_rot
-from .mission import Scenario, walls_array
-
-# the truth row recorded beside the controller's view (the controller never
-# reads it): its record lives with the compiled loop
-from .sim_fast import TRUTH, controller_truth_0d, fly_periods, plant_truth_0d  # noqa: E402,F401
-
-
-def effective_config(cfg: Config, sc: Scenario) -> Config:
-    """The scenario's [config] table applies on top of the user's config."""
-    if not sc.config:
-        return cfg
-    return config_from_dict(deep_merge(to_dict(cfg), sc.config))
+from offboard.config import Config
+from offboard.flight import FlightComputer, FlightRecord
+from offboard.mission import Scenario, effective_config
+from sitl.loop import fly_periods
+from sitl.verdict import flight_verdict
+from sitl.world import TruthProbe, make_plant, series_from_record, truth_record
 
 
 @dataclass
@@ -40,58 +31,6 @@ class SimResult:
     scenario: Scenario
 
 
-def plant_vehicle(cfg: Config, sc: Scenario):
-    """The TRUE vehicle: the controller's model with the scenario's [plant]
-    overrides (mass/inertia errors); the model itself when there are none."""
-    if not sc.plant:
-        return cfg.vehicle
-    return build(VehicleConfig, deep_merge(to_dict(cfg.vehicle), sc.plant), "scenario.plant.")
-
-
-def make_plant(cfg: Config, sc: Scenario, true_vehicle=None) -> Plant:
-    plant = Plant(true_vehicle or plant_vehicle(cfg, sc), cfg.sim, walls_array(sc))
-    R0 = euler_to_rot(*np.radians(sc.initial.rpy_deg))
-    plant.reset(np.asarray(sc.initial.position_m, float), R0, rotors_spinning=not sc.initial.on_ground)
-    return plant
-
-
-class TruthProbe:
-    """Reads the plant's truth each period into a TRUTH record.
-
-    Two halves, so that the MAVLink plant (which has no controller) and the
-    app (which has no plant) can each fill theirs: ``sample_plant`` (the
-    plant's state, contact force and power) and :func:`complete_truth` (the
-    spring energy at the true pose w.r.t. the command frame the controller
-    accepted, and H_a)."""
-
-    def __init__(self, plant: Plant, fc: FlightComputer | None, sc: Scenario, model_mass: float):
-        self.plant = plant
-        self.fc = fc
-        self.row = np.zeros((), TRUTH)
-        self.wall_n = None
-        if sc.walls:
-            n = np.asarray(sc.walls[sc.contact_wall].normal, float)
-            self.wall_n = n / np.linalg.norm(n)
-        # a model mass error leaves a residual gravity field: conservative,
-        # so it belongs to the (passive) environment's port
-        self.dm_g = (plant.mass - model_mass) * plant.q[1]
-        self.e_grav = 0.0
-        self.z0 = float(plant.pos[2])
-
-    def sample_plant(self, r=None):
-        pl = self.plant
-        r = self.row if r is None else r
-        plant_truth_0d(pl.ps, pl.truth, pl.mass, pl.J, self.dm_g, self.z0, r)
-        return r
-
-    def sample(self):
-        return complete_truth(self.sample_plant(), self.fc.controller)
-
-
-def complete_truth(r, ctl):
-    """The controller's half of a truth row (right after its step)."""
-    controller_truth_0d(r, ctl.state, ctl.out, ctl.model, ctl.tank_enabled, ctl.topology == "paper")
-    return r
 
 
 def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: int | None = None,
@@ -105,7 +44,7 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
     sensor = FusedStateSensor(cfg.sensor, fc.controller.rate_hz, cfg.sim.seed if seed is None else seed)
     probe = TruthProbe(plant, fc, sc, cfg.vehicle.mass_kg)
     n = int(round(sc.duration_s / Ts))
-    rec = FlightRecord(TRUTH, capacity=n + 1)
+    rec = truth_record(n + 1)
     # the whole flight's references and noise draws up front (the mission is a
     # function of time; the sensor draws 12 normals per period when on)
     mis = fc.mission
@@ -145,4 +84,5 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
             "control_rate_hz": fc.controller.rate_hz, "tank_topology": cfg.tank.topology}
     summary = summarize(series_from_record(rec, [p.name for p in sc.phases]),
                         tank_enabled=cfg.tank.enabled, meta=meta)
+    summary.update(flight_verdict(cfg, sc, rec, n))
     return SimResult(summary, rec, cfg, sc)

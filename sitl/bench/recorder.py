@@ -9,7 +9,7 @@ the worst call.  Target: <= 5 µs per record.  On a loaded machine the
 mean is at the mercy of a few preempted calls, hence the trimmed mean.  The file
 I/O runs on the ULog writer's thread and is not in these numbers.
 
-    python -m flight_logs.bench_recorder
+    python -m sitl.bench.recorder
 """
 from __future__ import annotations
 
@@ -25,17 +25,18 @@ def _rows(seconds: float):
     from offboard.config import load_config
     from offboard.flight import FlightRecord
     from offboard.mission import load_scenario
-    from offboard.sim import TR_SIZE, run_inproc
+    from sitl.inproc import run_inproc
+    from sitl.world import TRUTH
     cfg = load_config()
     sc = load_scenario("paper-sim", ["scenario.duration_s=8"])
     res = run_inproc(cfg, sc)
     src = res.record
     n = int(round(seconds * res.cfg.controller.rate_hz))
     reps = -(-n // src.n)
-    rec = FlightRecord(TR_SIZE, capacity=n)
+    rec = FlightRecord(TRUTH, capacity=n)
     Ts = 1.0 / res.cfg.controller.rate_hz
     rec.t[:n] = np.arange(n) * Ts
-    for name in ("phase", "x", "ref", "out", "truth"):
+    for name in ("phase", "meas", "ref", "out", "truth"):
         getattr(rec, name)[:n] = np.concatenate([src.view(name)] * reps)[:n]
     rec.n = n
     return res.cfg, sc, rec
@@ -62,13 +63,14 @@ def run(seconds: float = 20.0, speed: float = 10.0) -> dict[str, float]:
     """``seconds`` of flight at 250 Hz fed at ``speed`` x real time (the
     writer thread then sees a realistic data rate), plus the same flat out
     (``burst_*``: the writer is flooded, which shows as GIL contention)."""
-    from flight_logs.recorder import ULogSink
+    from offboard.flightlog.recorder import ULogSink
+    from sitl.world import TRUTH
     cfg, sc, rec = _rows(seconds)
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         for tag, period in (("", 1.0 / (cfg.controller.rate_hz * speed)), ("burst_", 0.0)):
             path = os.path.join(tmp, f"bench{tag}.ulg")
-            sink = ULogSink(path, cfg, sc, sim_truth=True, max_buffer_bytes=256 << 20)
+            sink = ULogSink(path, cfg, sc, truth=TRUTH, sim_truth=True, max_buffer_bytes=256 << 20)
             per, total = _feed(sink, rec, period)
             t0 = time.perf_counter()
             sink.close()

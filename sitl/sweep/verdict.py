@@ -1,4 +1,4 @@
-"""The verdict of one sweep run, from the physics' truth (the TR_* columns the
+"""The verdict of one sweep run, from the physics' truth (the TRUTH rows the
 controller never reads) and the summary of SPEC.md.
 
 Four questions, each with a stated bound:
@@ -50,9 +50,9 @@ import numpy as np
 
 from flight_logs.summary import energy_excess
 
-from .airframe import allocation_matrix
-from .control.records import all_finite, wrench6
-from .sim import SimResult
+from offboard.airframe import allocation_matrix
+from offboard.control.records import all_finite, wrench6
+from sitl.inproc import SimResult
 
 PASSIVE_ABS_J = 1e-3      # J
 PASSIVE_REL = 1e-6        # of int |P_env| dt

@@ -17,13 +17,13 @@ import numpy as np
 from sitl.physics.sensors import sensor_sample
 from sitl.physics.vehicle import Q_MASS, T_FN, T_PENV, X_EENV, X_LAM, X_P, X_R, X_V, X_W, kinetic_energy, plant_advance
 
-from ._jit import njit
-from .airframe import command_to_thrust
-from .control.controller import controller_step
-from .control.records import F4, F8
-from .control.spring import spring_energy
-from .geometry import mtv, mv, quat_to_rot, rot_to_quat
-from .mavlink.codec import decode_odometry, encode_odometry
+from offboard._jit import njit
+from offboard.airframe import command_to_thrust
+from offboard.control.controller import controller_step
+from offboard.control.records import F4, F8
+from offboard.control.spring import spring_energy
+from offboard.geometry import mtv, mv, quat_to_rot, rot_to_quat
+from offboard.mavlink.codec import decode_odometry, encode_odometry
 
 #: The harness's truth row, recorded beside the controller's view each period
 #: (the controller never reads it; the flight stack never imports it).  Each
