@@ -4,9 +4,7 @@ import numpy as np
 import pytest
 
 from offboard.config import load_config
-from offboard.control.controller import O_ET
 from offboard.mission import load_scenario
-from sitl.world import TR_EENV, TR_FN, TR_STORAGE
 from sitl.inproc import run_inproc
 from flight_logs.summary import energy_excess
 
@@ -19,7 +17,7 @@ def fly(sets=(), scenario="paper-sim"):
 
 def test_a_10_N_command_into_the_wall_gives_10_N_of_true_contact_force():
     r = fly(["scenario.duration_s=12"])
-    t, fn = r.record.view("t"), r.record.view("truth")[:, TR_FN]
+    t, fn = r.record.view("t"), r.record.view("truth")["contact"]["normal_force_N"]
     late = (t > 10.0) & (t < 12.0)
     assert abs(fn[late].mean() - 10.0) < 0.1
     assert np.abs(fn[late] - 10.0).max() < 0.1
@@ -27,7 +25,7 @@ def test_a_10_N_command_into_the_wall_gives_10_N_of_true_contact_force():
 
 def test_without_tracking_the_impedance_alone_only_preloads_the_wall():
     r = fly(["scenario.duration_s=6"])
-    fn = r.record.view("truth")[:, TR_FN]
+    fn = r.record.view("truth")["contact"]["normal_force_N"]
     assert 0.3 < fn[-1] < 1.5      # K_t x 5 cm behind the surface = 0.75 N
 
 
@@ -43,7 +41,7 @@ def test_without_the_tank_active_generation_appears_in_the_sinusoid_phase():
     assert r.summary["passivity"]["max_energy_excess_J"] > 0.1
     t = r.record.view("t")
     tr = r.record.view("truth")
-    ex = energy_excess(tr[:, TR_STORAGE], tr[:, TR_EENV])
+    ex = energy_excess(tr["energy"]["storage_J"], tr["contact"]["env_energy_J"])
     sin = t >= 14.0
     assert ex[sin].max() - ex[sin][0] > 0.1   # energy generated while tracking the sinusoid
 
@@ -70,7 +68,7 @@ HOSTILE = {
 def test_tank_stays_within_its_bounds_in_discrete_time_in_hostile_scenarios(case, topology):
     sets = HOSTILE[case] + [f'tank.topology="{topology}"', "tank.initial_J=20", "tank.max_J=40"]
     r = fly(sets)
-    E = r.record.view("out")[:, O_ET]
+    E = r.record.view("out")["tank"]["energy_J"]
     assert E.min() >= 5.0 - 1e-9 and E.max() <= 40.0 + 1e-9
     # saturation may leave energy the tank could not pay (reported, never hidden);
     # the flight stays passive by the plant's truth

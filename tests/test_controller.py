@@ -2,13 +2,16 @@
 import numpy as np
 
 from offboard.config import load_config
-from offboard.control.controller import O_WSPR, O_WDMP, Controller
+from offboard.control.controller import Controller
+from offboard.control.records import MEASURED, new, wrench6
 from offboard.geometry import rot_to_quat, so3_exp
 from offboard.mission import Mission, load_scenario
 
 
 def state(p, R, v, w):
-    return np.r_[p, rot_to_quat(R), v, w]
+    x = new(MEASURED)
+    x["position"], x["q"], x["velocity"], x["angular_velocity"] = p, rot_to_quat(R), v, w
+    return x
 
 
 def test_known_state_latency_is_predicted_away_for_a_constant_twist():
@@ -21,5 +24,5 @@ def test_known_state_latency_is_predicted_away_for_a_constant_twist():
     exact = Controller(load_config())
     a = late.step(state(p_old, R_old, v, w), ref).copy()
     b = exact.step(state(p_now, R_now, v, w), ref).copy()
-    assert np.allclose(a[O_WSPR:O_WSPR + 6], b[O_WSPR:O_WSPR + 6], atol=1e-9)
-    assert np.allclose(a[O_WDMP:O_WDMP + 6], b[O_WDMP:O_WDMP + 6], atol=1e-9)
+    for name in ("spring", "damper"):
+        assert np.allclose(wrench6(a["wrench"][name]), wrench6(b["wrench"][name]), atol=1e-9)

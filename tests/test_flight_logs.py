@@ -21,18 +21,19 @@ import numpy as np
 import pytest
 import pyulog
 
-from flight_logs import layout
-from flight_logs.cli import log_export_main, log_list_main, log_replay_main, log_report_main
-from flight_logs.reader import read_flight, summary_from_log
-from flight_logs.recorder import ULogSink, config_parameters, log_file_name, open_flight_log
-from flight_logs.replay import replay
+from flight_logs.layout import NP_TYPES
 from flight_logs.ulog import ULogWriter
 from offboard.config import load_config
-from offboard.control import controller as C
+from offboard.control import records
+from offboard.flightlog import topics as layout
+from offboard.flightlog.cli import log_export_main, log_list_main, log_replay_main, log_report_main
+from offboard.flightlog.reader import read_flight, summary_from_log
+from offboard.flightlog.recorder import ULogSink, config_parameters, log_file_name, open_flight_log
+from offboard.flightlog.replay import replay
 from offboard.mission import load_scenario
 from offboard.mission import effective_config
-from sitl.world import TR_SIZE
 from sitl.inproc import run_inproc
+from sitl.world import TRUTH
 
 REPO = Path(__file__).resolve().parents[1]
 RATE = 250.0
@@ -43,7 +44,7 @@ def _fly(path, sets=(), duration=DURATION, summary=True, **kw):
     cfg = load_config(sets=list(sets))
     sc = load_scenario("paper-sim", [f"scenario.duration_s={duration}"])
     warnings = []
-    sink = ULogSink(path, cfg, sc, on_warning=warnings.append, **kw)    # truth: detected
+    sink = ULogSink(path, cfg, sc, truth=TRUTH, on_warning=warnings.append, **kw)    # truth: detected
     res = run_inproc(cfg, sc, sinks=[sink])
     sink.close(res.summary if summary else None)
     return res, sink, warnings
@@ -68,7 +69,7 @@ def test_sim_log_reads_whole_in_pyulog_with_every_topic_at_control_rate(flight):
     u = pyulog.ULog(str(path))
     n = int(round(DURATION * RATE))
     data = {d.name: d.data for d in u.data_list}
-    for spec in layout.ROW_TOPICS:
+    for spec in layout.row_topics(TRUTH):
         ts = data[spec.name]["timestamp"]
         assert len(ts) == n, spec.name
         assert ts[0] == 0 and np.all(np.diff(ts) == 4000), spec.name       # µs of flight time
@@ -77,8 +78,9 @@ def test_sim_log_reads_whole_in_pyulog_with_every_topic_at_control_rate(flight):
     assert np.all(np.isnan(link["rate_hz"])) and np.all(link["drops"] == 0)  # inproc: no link
     assert sink.stats["records_dropped"] == sink.stats["records_rejected"] == 0
     # the controller's view and the plant's truth are separate topics
-    assert np.array_equal(data["rotors"]["command[3]"], res.record.view("out")[:, C.O_CMD + 3])
-    assert np.array_equal(data["sim_truth_contact"]["normal_force_N"], res.record.view("truth")[:, 13])
+    assert np.array_equal(data["rotors"]["command[3]"], res.record.view("out")["rotors"]["command"][:, 3])
+    assert np.array_equal(data["sim_truth_contact"]["normal_force_N"],
+                          res.record.view("truth")["contact"]["normal_force_N"])
 
 
 def test_log_carries_the_config_as_parameters_and_the_facts_as_info(flight):
@@ -104,29 +106,84 @@ def test_log_carries_the_config_as_parameters_and_the_facts_as_info(flight):
     assert u.logged_messages[1].timestamp == 6_000_000
 
 
-def test_every_state_reference_output_and_truth_column_is_logged_exactly_once():
-    assert layout.ROW_TOPICS == layout.NAMED_ROW_TOPICS, "name the new columns in flight_logs/layout.py"
-    seen = {src: [] for src in layout.SOURCES}
-    for spec in layout.NAMED_ROW_TOPICS:
+def _leaves(dtype, prefix=""):
+    """(dotted name, element count) of every leaf field of a record dtype."""
+    out = []
+    for name in dtype.names:
+        fdt = dtype.fields[name][0]
+        base, shape = (fdt.base, fdt.shape) if fdt.subdtype is not None else (fdt, ())
+        if base.names is not None:
+            out += _leaves(base, f"{prefix}{name}.")
+        else:
+            out.append((prefix + name, int(np.prod(shape)) if shape else 1))
+    return out
+
+
+RECORDS = {"meas": records.MEASURED, "ref": records.REFERENCE, "out": records.OUTPUTS, "truth": TRUTH}
+
+
+def test_every_field_of_every_record_is_logged_exactly_once():
+    want = {src: sorted(_leaves(dt)) for src, dt in RECORDS.items()}
+    got = {src: [] for src in RECORDS}
+    for spec in layout.row_topics(TRUTH):
         names = [f.name for f in spec.fields]
         assert len(names) == len(set(names)), spec.name
         for f in spec.fields:
-            seen[f.src] += list(f.columns())
-    for src, width in layout.SOURCE_WIDTH.items():
-        assert sorted(seen[src]) == list(range(width)), src
-    # truth lives only in sim_truth_* topics; the controller's inputs/outputs never in them
-    for spec in layout.ROW_TOPICS:
+            if f.src in got:
+                got[f.src].append((".".join(f.path), f.count))
+        # truth lives only in sim_truth_* topics; the controller's inputs/outputs never in them
         assert spec.truth == spec.name.startswith("sim_truth_") == all(f.src == "truth" for f in spec.fields)
+    assert {src: sorted(v) for src, v in got.items()} == want
 
 
-def test_a_new_controller_column_without_a_name_is_still_logged(monkeypatch):
-    named = list(layout.NAMED_ROW_TOPICS)
-    k = next(i for i, t in enumerate(named) if t.name == "energy_tank")
-    named[k] = dataclasses.replace(named[k], fields=tuple(f for f in named[k].fields if f.name != "unbooked_J"))
-    monkeypatch.setattr(layout, "NAMED_ROW_TOPICS", tuple(named))
-    extra = layout._unmapped_topics()
-    assert [(t.name, [(f.name, f.src, f.col) for f in t.fields]) for t in extra] == [
-        ("controller_unmapped", [(f"out_{C.O_UNBOOKED}", "out", C.O_UNBOOKED)])]
+def test_every_record_field_of_a_flight_is_in_its_log_file_with_the_recorded_values(flight):
+    path, res, _ = flight
+    data = {d.name: d.data for d in pyulog.ULog(str(path)).data_list}
+    rec = res.record
+    for spec in layout.row_topics(TRUTH):
+        for f in spec.fields:
+            want = f.get(getattr(rec, f.src)[:rec.n]).astype(NP_TYPES[f.type])   # as the log stores it
+            for j, key in enumerate(f.ulog_keys()):
+                assert np.array_equal(data[spec.name][key], want[:, j], equal_nan=True), f"{spec.name}.{key}"
+
+
+def _with_new_fields(dtype):
+    """OUTPUTS with one more field in the tank group and one more group."""
+    groups = []
+    for g in dtype.names:
+        sub = dtype.fields[g][0]
+        fields = [(n, sub.fields[n][0]) for n in sub.names]
+        if g == "tank":
+            fields.append(("new_thing_J", records.F8))
+        groups.append((g, np.dtype(fields, align=True)))
+    groups.append(("extra", np.dtype([("gain", records.F4, 2)], align=True)))
+    return np.dtype(groups, align=True)
+
+
+def test_a_field_added_to_a_record_is_in_the_log_without_naming_it(monkeypatch, tmp_path):
+    import offboard.flight
+    bigger = _with_new_fields(records.OUTPUTS)
+    monkeypatch.setattr(layout, "OUTPUTS", bigger)
+    monkeypatch.setattr(offboard.flight, "OUTPUTS", bigger)
+    topics = {t.name: t for t in layout.row_topics(TRUTH)}
+    tank = [(f.name, f.type) for f in topics["energy_tank"].fields]
+    assert tank[-1] == ("new_thing_J", "double") and ("energy_J", "double") in tank
+    assert [(f.name, f.type, f.count) for f in topics["extra"].fields] == [("gain", "float", 2)]
+    # and it reaches the file: a flight record of the bigger dtype through the recorder
+    cfg = load_config()
+    sc = load_scenario("paper-sim", ["scenario.duration_s=1"])
+    sink = ULogSink(tmp_path / "f.ulg", cfg, sc, truth=TRUTH, sim_truth=False)
+    rec = offboard.flight.FlightRecord(TRUTH, capacity=8)
+    meas, ref, out = records.new(records.MEASURED), records.new(records.REFERENCE), np.zeros((), bigger)
+    for k in range(30):
+        out["tank"]["new_thing_J"] = 0.5 * k
+        out["extra"]["gain"] = (k, -k)
+        rec.append(k / RATE, 0, meas, ref, out)
+        sink.on_row(rec, rec.n - 1)
+    sink.close()
+    data = {d.name: d.data for d in pyulog.ULog(str(tmp_path / "f.ulg")).data_list}
+    assert np.array_equal(data["energy_tank"]["new_thing_J"], 0.5 * np.arange(30))
+    assert np.array_equal(data["extra"]["gain[1]"], -np.arange(30, dtype=np.float32))
 
 
 def test_text_stored_as_toml_reads_back_to_the_same_values():
@@ -144,7 +201,7 @@ def test_config_and_scenario_read_back_exactly(flight):
     assert f.closed and f.warnings == [] and f.n == res.record.n
     for name in layout.SOURCES:
         got, want = f.record.view(name), res.record.view(name)
-        if name in ("t", "phase", "x", "ref"):
+        if name in ("t", "phase", "meas", "ref"):
             assert np.array_equal(got, want), name
 
 
@@ -251,16 +308,16 @@ def test_export_writes_one_csv_per_topic(flight, tmp_path):
     path, res, _ = flight
     assert log_export_main(_ns(file=str(path), csv=str(tmp_path / "csv"))) == 0
     files = {p.name for p in (tmp_path / "csv").iterdir()}
-    for spec in (*layout.ROW_TOPICS, layout.LINK_TOPIC):
+    for spec in (*layout.row_topics(TRUTH), layout.LINK_TOPIC):
         assert f"paper-sim_{spec.name}_0.csv" in files
     lines = (tmp_path / "csv" / "paper-sim_energy_tank_0.csv").read_text().splitlines()
     assert lines[0].startswith("timestamp,energy_J,alpha")
     assert len(lines) == res.record.n + 1
-    assert float(lines[-1].split(",")[1]) == res.record.view("out")[-1, C.O_ET]   # doubles exactly
+    assert float(lines[-1].split(",")[1]) == res.record.view("out")["tank"]["energy_J"][-1]   # doubles exactly
 
 
 def test_log_commands_parse_like_the_cli_documents_them():
-    from flight_logs.cli import add_log_commands
+    from offboard.flightlog.cli import add_log_commands
     ap = argparse.ArgumentParser(prog="hexa log")
     add_log_commands(ap.add_subparsers(dest="cmd", required=True))
     a = ap.parse_args(["report", "f.ulg", "--json", "s.json", "--figures", "figs"])
@@ -296,7 +353,8 @@ import sys, time
 from offboard.config import load_config
 from offboard.mission import load_scenario
 from sitl.inproc import run_inproc
-from flight_logs.recorder import ULogSink
+from sitl.world import TRUTH
+from offboard.flightlog.recorder import ULogSink
 
 class RealTime:
     '''Paces the lockstep loop at real time; prints the flight time reached.'''
@@ -315,7 +373,7 @@ class RealTime:
 
 cfg = load_config()
 sc = load_scenario("paper-sim")
-sink = ULogSink(sys.argv[1], cfg, sc, sim_truth=True)
+sink = ULogSink(sys.argv[1], cfg, sc, truth=TRUTH, sim_truth=True)
 run_inproc(cfg, sc, sinks=[sink, RealTime()])
 """
 
@@ -416,10 +474,11 @@ def test_truth_is_logged_only_when_the_flight_has_some(flight, tmp_path):
     assert read_flight(path).sim_truth and pyulog.ULog(str(path)).msg_info_dict["ver_hw"] == "SITL"
     cfg = load_config()
     sc = load_scenario("paper-sim", ["scenario.duration_s=1"])
-    sink = ULogSink(tmp_path / "real.ulg", cfg, sc, transport="serial", lockstep=False)
-    rec = FlightRecord(TR_SIZE, capacity=8)        # a real flight: truth columns stay NaN
+    sink = ULogSink(tmp_path / "real.ulg", cfg, sc, truth=TRUTH, transport="serial", lockstep=False)
+    rec = FlightRecord(TRUTH, capacity=8)        # a real flight: truth rows stay NaN
+    meas, ref, out = records.new(records.MEASURED), records.new(records.REFERENCE), records.new(records.OUTPUTS)
     for k in range(100):
-        rec.append(k / RATE, 0, np.zeros(13), np.zeros(C.R_SIZE), np.zeros(C.O_SIZE))
+        rec.append(k / RATE, 0, meas, ref, out)
         sink.on_row(rec, rec.n - 1)
     sink.close()
     u = pyulog.ULog(str(tmp_path / "real.ulg"))
@@ -438,16 +497,19 @@ def test_a_failing_link_stats_provider_or_missing_truth_never_stops_the_flight(t
 
     def broken():
         raise RuntimeError("socket gone")
-    sink = ULogSink(tmp_path / "f.ulg", cfg, sc, sim_truth=True, link_stats=broken,
+    sink = ULogSink(tmp_path / "f.ulg", cfg, sc, truth=TRUTH, sim_truth=True, link_stats=broken,
                     on_warning=warnings.append)
-    rec = FlightRecord(0, capacity=4)              # truth asked for, the record has none
+    rec = FlightRecord(None, capacity=4)           # truth asked for, the record has none
+    meas, ref, out = records.new(records.MEASURED), records.new(records.REFERENCE), records.new(records.OUTPUTS)
     for k in range(60):
-        rec.append(k / RATE, 0, np.zeros(13), np.zeros(C.R_SIZE), np.zeros(C.O_SIZE))
+        rec.append(k / RATE, 0, meas, ref, out)
         sink.on_row(rec, rec.n - 1)
     sink.close()
     assert len(warnings) == 1 and "socket gone" in warnings[0]
     f = read_flight(tmp_path / "f.ulg")
-    assert f.n == 60 and np.all(np.isnan(f.record.view("truth")))
+    tr = f.record.view("truth")
+    assert f.n == 60 and all(np.all(np.isnan(fld.get(tr)))
+                             for spec in layout.row_topics(TRUTH) if spec.truth for fld in spec.fields)
 
 
 def test_tlog_hook_records_raw_mavlink_packets(tmp_path):

@@ -63,7 +63,7 @@ def test_lockstep_flight_over_the_link_equals_the_in_process_flight(paper_sim, i
     n = inproc.record.n
     # the controller read bit-identical states at bit-identical times
     assert (linked.record.view("t")[:n] == inproc.record.view("t")).all()
-    assert (linked.record.view("x")[:n] == inproc.record.view("x")).all()
+    assert (linked.record.view("meas")[:n] == inproc.record.view("meas")).all()
     assert (linked.record.view("out")[:n] == inproc.record.view("out")).all()
     regulate = s["phases"][1]
     assert regulate["name"] == "regulate" and regulate["force_rms_error_N"] is not None

@@ -18,7 +18,8 @@ from offboard.safety import LossOfControl
 from sitl.inproc import run_inproc
 from sitl.linked import fly_linked, run_sim
 from sitl.verdict import truth_loss_of_control
-from sitl.world import TR_POS, TR_QUAT, TR_SIZE, TR_VEL
+from offboard.control.records import MEASURED, new
+from sitl.world import TRUTH
 
 # true rotors weaker than the controller's model (4.2 N of 16 N; hover needs
 # 3.84 N): the vehicle saturates, tips over and falls
@@ -26,16 +27,16 @@ WEAK = ["scenario.plant.rotor_max_thrust_N=4.2"]
 
 
 def _level_state(p=(0.0, 0.0, -1.5)):
-    x = np.zeros(13)
-    x[0:3] = p
-    x[3] = 1.0
+    x = new(MEASURED)
+    x["position"] = p
+    x["q"] = [1.0, 0.0, 0.0, 0.0]
     return x
 
 
 def _tilted(deg):
     x = _level_state()
     a = math.radians(deg) / 2
-    x[3], x[4] = math.cos(a), math.sin(a)
+    x["q"][:2] = math.cos(a), math.sin(a)
     return x
 
 
@@ -74,22 +75,23 @@ def test_leaving_the_scenario_box_or_a_non_finite_state_is_a_loss_of_control(det
     assert detector.check(_level_state((1.0, 0.0, -1.5)), 0) == ""
     assert "outside the scenario" in detector.check(_level_state((0.0, 9.0, -1.5)), 0)
     x = _level_state()
-    x[7] = math.nan
+    x["velocity"][0] = math.nan
     assert "not finite" in detector.check(x, 0)
 
 
 def test_a_falling_true_vehicle_is_a_ground_impact():
     cfg, sc = load_config(None), load_scenario("paper-sim")
     t = np.arange(200) / 250
-    tr = np.zeros((200, TR_SIZE))
-    tr[:, TR_QUAT] = 1.0
+    tr = np.zeros(200, TRUTH)
+    st = tr["state"]
+    st["q"][:, 0] = 1.0
     z = -1.5 + 0.5 * 9.81 * t ** 2                 # free fall from 1.5 m
-    tr[:, TR_POS + 2] = np.minimum(z, -0.05)
-    tr[:, TR_VEL + 2] = np.where(z < -0.05, 9.81 * t, 0.0)
+    st["position"][:, 2] = np.minimum(z, -0.05)
+    st["velocity"][:, 2] = np.where(z < -0.05, 9.81 * t, 0.0)
     k, why = truth_loss_of_control(cfg, sc, t, tr)
     assert k > 0 and "ground impact" in why and "(truth)" in why
-    assert tr[k, TR_POS + 2] > -0.3
-    tr[:, TR_VEL + 2] = 0.0                          # the same heights, at rest: no impact
+    assert st["position"][k, 2] > -0.3
+    st["velocity"][:, 2] = 0.0                       # the same heights, at rest: no impact
     assert truth_loss_of_control(cfg, sc, t, tr) == (-1, "")
 
 
