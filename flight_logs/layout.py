@@ -144,7 +144,7 @@ def dtype_from_topics(topics: dict[str, list[tuple[str, int, str]]], *, prefix: 
             continue
         sub = []
         for name, count, t in fields:
-            el = np.dtype("f8", metadata=None if t == "double" else {"log": t})
+            el = np.dtype("f8") if t == "double" else np.dtype("f8", metadata={"log": t})
             sub.append((name, el, count) if count > 1 else (name, el))
         groups.append((topic[len(prefix):], np.dtype(sub, align=True)))
     return np.dtype(groups, align=True) if groups else None

@@ -256,7 +256,7 @@ def test_a_sim_over_mavlink_udp_logs_the_same_summary_and_replays_bit_for_bit(tm
     sim_link = pytest.importorskip("sitl.linked")
     cfg = load_config()
     sc = load_scenario("paper-sim", ["scenario.duration_s=3"])
-    sink = ULogSink.for_flight(cfg, sc, transport="udp", log_dir=tmp_path)
+    sink = ULogSink.for_flight(cfg, sc, transport="udp", log_dir=tmp_path, truth=TRUTH)
     res = sim_link.run_sim(cfg, sc, transport="udp", sinks=[sink])
     sink.close(res.summary)
     f = read_flight(sink.path)
