@@ -108,6 +108,11 @@ class LossOfControl:
         self.Ts = Ts
         self._st = np.zeros(1)
 
+    def warm(self, x) -> None:
+        """Compile (or load) the kernel now, not in the first control period
+        (``x``: a MEASURED record, 0-d)."""
+        _step_0d(x.copy(), 0.0, self.limits, np.zeros(1))
+
     def reset(self) -> None:
         self._st[:] = 0.0
 

@@ -9,11 +9,16 @@ from .config import Config
 from .mission import Scenario
 
 
-def make_sinks(cfg: Config, sc: Scenario, transport: str, realtime: bool, truth=None):
-    """Flight log and telemetry sinks; each one failing to start is a warning,
-    never a reason not to fly.  ``truth``: the dtype of the truth rows the
-    harness records beside the flight (None on hardware), for the log."""
+def make_sinks(cfg: Config, sc: Scenario, transport: str, realtime: bool, quiet: bool = False, truth=None):
+    """Flight log, telemetry and (on a terminal, unless ``quiet``) the
+    progress line; each one failing to start is a warning, never a reason
+    not to fly.  ``truth``: the dtype of the truth rows the harness records
+    beside the flight (None on hardware), for the log."""
     sinks, info = [], {}
+    from .progress import ProgressLine
+    line = ProgressLine.for_terminal(sc, quiet)
+    if line is not None:
+        sinks.append(line)
     if cfg.log.enabled:
         try:
             from offboard.flightlog.recorder import ULogSink

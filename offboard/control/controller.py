@@ -244,15 +244,15 @@ def controller_step(cs, meas, ref, sp, model, out):
     pC = cs.command_position.copy()
 
     # -- impedance law (16): gravity compensation + spring + damper ---------
-    R_EC = _rtr(RC, R)
+    R_ec = _rtr(RC, R)
     xi = mtv(RC, pE - pC)
-    W_spr_e = spring_wrench(R_EC, xi, Kt, Go)
+    W_spr_e = spring_wrench(R_ec, xi, Kt, Go)
     W_spr = np.empty(6)
     _to_body(R, r_tip, W_spr_e[:3], W_spr_e[3:], W_spr)
     W_dmp = np.empty(6)
     for i in range(6):
         W_dmp[i] = -Kd[i] * T[i]
-    H_spr = spring_energy(R_EC, xi, Kt, Go)
+    H_spr = spring_energy(R_ec, xi, Kt, Go)
 
     # -- PI wrench tracking (22) on the normal force, ERRATA sign -----------
     dB = mtv(R, ref.direction)
