@@ -112,7 +112,7 @@ def test_ctrl_c_mid_contact_stops_tracking_backs_off_lands_and_disarms():
     assert not ap.armed and ap.landed
     rec = res.record
     after = rec.view("phase") == len(sc.phases)
-    assert after.any() and (rec.view("ref")[after, 16] == 0.0).all()      # tracking off while holding
+    assert after.any() and (rec.view("ref")["tracking"][after] == 0.0).all()      # tracking off while holding
     assert rec.view("t")[after][0] == pytest.approx(7.0, abs=0.01)
     texts = " ".join(t for _, t in ap.events)
     assert "AUTO_LAND" in texts and "failsafe" not in texts
