@@ -80,3 +80,13 @@ def test_paper_experiment_tracks_the_force_steps_with_a_noisy_100_Hz_state():
     reg = [p for p in r.summary["phases"] if p["name"] == "regulate"][0]
     assert reg["force_rms_error_N"] <= 0.3
     assert r.summary["tank"]["min_J"] >= 5.0
+
+
+def test_an_almost_empty_tank_cuts_the_tracking_port_and_pays_for_nothing_it_cannot():
+    # 20 N into a soft wall needs more than the 0.5 J left above E^-: the gate
+    # must close the port (alpha = 0) rather than let the tank pay past E^-
+    r = fly(HOSTILE["20 N into a very soft wall"] + ["tank.initial_J=5.5", "tank.max_J=40"])
+    tank = r.record.view("out")["tank"]
+    assert tank["energy_J"].min() >= 5.0 and tank["unbooked_J"].max() == 0.0
+    assert r.summary["passivity"]["max_energy_excess_J"] <= 1e-3
+    assert np.count_nonzero(tank["alpha"] < 0.5) > 250          # cut for more than a second
