@@ -48,7 +48,7 @@ def fly_simulation(cfg: Config, sc: Scenario, *, transport: str = "udp", realtim
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
     """The flags of `hexa sim`."""
     add_config_args(p)
-    p.add_argument("--transport", choices=["inproc", "udp", "serial"], default="udp",
+    p.add_argument("--transport", choices=["inproc", "udp", "serial", "zenoh"], default="udp",
                    help="how the app reaches the plant (default: %(default)s, real MAVLink on loopback)")
     p.add_argument("--realtime", action="store_true", help="run on the wall clock (default: lockstep, as fast as the CPU allows)")
     p.add_argument("--no-tank", action="store_true", help="disable the energy tank (the paper's Fig. 4a)")

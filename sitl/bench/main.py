@@ -78,6 +78,8 @@ GROUPS = {
     "telemetry": "offboard.telemetry.bench",
     "link": "sitl.bench.link",
     "sweep": "sitl.bench.sweep",
+    "px4_zenoh": "offboard.px4_zenoh.bench",
+    "px4_zenoh_link": "sitl.bench.zenoh",
     "flights": "sitl.bench.flights",
 }
 
