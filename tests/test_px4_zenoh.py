@@ -2,6 +2,8 @@
 import struct
 
 import numpy as np
+
+from offboard.control.records import MEASURED, new as new_record
 import pytest
 
 from offboard.geometry import quat_to_rot
@@ -169,26 +171,27 @@ def test_odometry_becomes_the_13_float_state_in_ned_with_body_rates():
     q /= np.linalg.norm(q)
     q32 = np.float32(q)
     v_ned = np.array([1.0, -2.0, 0.5])
-    out = np.zeros(13)
+    out = new_record(MEASURED)
     assert cv.state_from_odometry(_odometry([1, 2, -3], q, v_ned, [0.1, 0.2, 0.3]), out) == cv.OK
-    assert np.array_equal(out[0:3], np.float32([1, 2, -3])) and np.array_equal(out[3:7], q32)
-    assert np.array_equal(out[7:10], np.float32(v_ned)) and np.array_equal(out[10:13], np.float32([0.1, 0.2, 0.3]))
+    assert np.array_equal(out["position"], np.float32([1, 2, -3])) and np.array_equal(out["q"], q32)
+    assert np.array_equal(out["velocity"], np.float32(v_ned))
+    assert np.array_equal(out["angular_velocity"], np.float32([0.1, 0.2, 0.3]))
     # the same velocity given in body FRD comes back in NED
     v_body = quat_to_rot(q32.astype(float)).T @ v_ned
-    out2 = np.zeros(13)
+    out2 = new_record(MEASURED)
     assert cv.state_from_odometry(_odometry([1, 2, -3], q, v_body, [0.1, 0.2, 0.3], cv.VELOCITY_FRAME_BODY_FRD), out2) == cv.OK
-    assert np.allclose(out2[7:10], v_ned, atol=1e-6)
+    assert np.allclose(out2["velocity"], v_ned, atol=1e-6)
 
 
 def test_nan_non_unit_quaternion_and_foreign_frames_are_refused_and_leave_the_state():
-    out = np.full(13, 7.0)
+    out = np.full((), 7.0, MEASURED)
     q = [1.0, 0.0, 0.0, 0.0]
     assert cv.state_from_odometry(_odometry([np.nan, 0, 0], q, [0, 0, 0], [0, 0, 0]), out) == cv.NOT_FINITE
     assert cv.state_from_odometry(_odometry([0, 0, 0], [np.nan, 0, 0, 0], [0, 0, 0], [0, 0, 0]), out) == cv.NOT_FINITE
     assert cv.state_from_odometry(_odometry([0, 0, 0], [0.9, 0, 0, 0], [0, 0, 0], [0, 0, 0]), out) == cv.BAD_QUATERNION
     assert cv.state_from_odometry(_odometry([0, 0, 0], q, [0, 0, 0], [0, 0, 0], pframe=2), out) == cv.BAD_FRAME
     assert cv.state_from_odometry(_odometry([0, 0, 0], q, [0, 0, 0], [0, 0, 0], vframe=2), out) == cv.BAD_FRAME
-    assert np.all(out == 7.0)
+    assert all(np.all(out[name] == 7.0) for name in MEASURED.names)
 
 
 def test_the_plant_odometry_decodes_to_what_the_mavlink_path_gives():
@@ -200,13 +203,13 @@ def test_the_plant_odometry_decodes_to_what_the_mavlink_path_gives():
         m = REG.new("VehicleOdometry")
         cv.fill_odometry(m, x, 1, np.empty(13))
         m = REG.decode("VehicleOdometry", REG.encode_like_px4("VehicleOdometry", m))
-        got = np.zeros(13)
+        got = new_record(MEASURED)
         assert cv.state_from_odometry(m, got) == cv.OK
         f = np.empty(13)
         encode_odometry(x, f)
-        want = np.empty(13)
-        decode_odometry(f, want)
-        assert np.array_equal(got, want)
+        want = new_record(MEASURED)
+        decode_odometry(f, want[()])
+        assert got == want
 
 
 def test_motors_carry_rotors_1_to_6_and_nan_elsewhere():

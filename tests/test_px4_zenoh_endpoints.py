@@ -51,7 +51,9 @@ def test_the_app_link_turns_px4_topics_into_what_the_session_reads(node):
     link._on_sample("vehicle_odometry", REG.key("vehicle_odometry"), REG.encode_like_px4("VehicleOdometry", od), None, 2)
     tu, x = got["states"][-1]
     assert tu == 42                                                     # timestamp_sample, not timestamp
-    assert np.array_equal(x, np.r_[[1, 2, 3], q, [4, 5, 6], [7, 8, 9]].astype(np.float32).astype(float))
+    f32 = lambda v: np.float32(v).astype(float)                         # noqa: E731
+    assert np.array_equal(x["position"], f32([1, 2, 3])) and np.array_equal(x["q"], q.astype(float))
+    assert np.array_equal(x["velocity"], f32([4, 5, 6])) and np.array_equal(x["angular_velocity"], f32([7, 8, 9]))
     st.nav_state = cv.nav_state_of(PX4_MAIN_AUTO, PX4_AUTO_LAND)
     st.arming_state = cv.ARMING_STATE_DISARMED
     link._on_sample("vehicle_status", REG.key("vehicle_status"), REG.encode("VehicleStatus", st), None, 4)

@@ -46,7 +46,7 @@ def test_lockstep_flight_over_zenoh_equals_the_in_process_flight(paper_sim):
     assert s["transport"] == "zenoh" and s["lockstep"] is True and s["link"]["app_status"] == "completed"
     assert_same_flight(inproc.summary, s)
     n = inproc.record.n
-    for f in ("t", "x", "out"):
+    for f in ("t", "meas", "out"):
         assert (linked.record.view(f)[:n] == inproc.record.view(f)).all(), f
     for side in [s["link"]["app"]] + s["link"]["plant"]:
         assert side["rx_bad_packets"] == side["rx_invalid"] == side["rx_version_mismatch"] == 0

@@ -62,8 +62,9 @@ def mode_of_nav_state(nav: int) -> tuple[int, int]:
     return _MODE_OF_NAV.get(int(nav), (0, 0))
 
 
-def state_from_odometry(m, out: np.ndarray) -> int:
-    """Fill ``out`` (13) from a VehicleOdometry and return OK, or return a
+def state_from_odometry(m, out) -> int:
+    """Fill ``out`` (a MEASURED record, 0-d: offboard/control/records.py)
+    from a VehicleOdometry and return OK, or return a
     verdict (``out`` untouched): BAD_FRAME, NOT_FINITE, BAD_QUATERNION."""
     if m.pose_frame != POSE_FRAME_NED or m.velocity_frame not in (VELOCITY_FRAME_NED, VELOCITY_FRAME_BODY_FRD):
         return BAD_FRAME

@@ -35,6 +35,8 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+
+from offboard.control.records import MEASURED, new as new_record
 from pymavlink.dialects.v20 import common as mav
 
 from ..app.link import (CMD_ARM, CMD_DISARM, CMD_LAND, CMD_OFFBOARD, CMD_STATE_RATE, LANDED_IN_AIR, LANDED_ON_GROUND,
@@ -182,7 +184,7 @@ class ZenohAutopilotLink(_Translator, AutopilotLink):
         self._last_ocm_us = None
         self._nav_state = -1
         self._pending: dict[int, str] = {}     # VehicleCommand id -> session command awaiting its ACK
-        self._x = np.zeros(13)
+        self._x = new_record(MEASURED)     # the decoded fused state
         self._pub = {t: node.publisher(t) for t in APP_PUBLISHES}
         for t in APP_SUBSCRIBES:
             node.subscribe(t, lambda k, p, a, ns, t=t: self._on_sample(t, k, p, a, ns))

@@ -12,6 +12,8 @@ import time
 
 import numpy as np
 
+from offboard.control.records import MEASURED, new as new_record
+
 from ..geometry import quat_to_rot, rot_to_euler
 from ..mavlink.codec import px4_custom_mode, px4_mode_name
 from . import convert as cv
@@ -70,11 +72,11 @@ async def gather_zenoh_status(url: str, domain: int = 0, timeout: float = 5.0, w
         out["landed_state"] = "ON_GROUND" if ld.landed else "IN_AIR"
     od = seen.get("vehicle_odometry")
     if od is not None:
-        x = np.zeros(13)
+        x = new_record(MEASURED)
         if cv.state_from_odometry(od, x) == cv.OK:
-            out["position_ned_m"] = x[0:3].tolist()
-            out["velocity_ned_m_s"] = x[7:10].tolist()
-            r, p, y = rot_to_euler(quat_to_rot(x[3:7]))
+            out["position_ned_m"] = x["position"].tolist()
+            out["velocity_ned_m_s"] = x["velocity"].tolist()
+            r, p, y = rot_to_euler(quat_to_rot(x["q"]))
             out["attitude_deg"] = {"roll": math.degrees(r), "pitch": math.degrees(p), "yaw": math.degrees(y)}
     ents = [e for e in map(parse_entity_token, tokens) if e is not None]
     for e in ents:
