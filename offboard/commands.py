@@ -27,7 +27,7 @@ STATUS = Command("health, mode, armed, pose and link rates of an autopilot (mavs
 DASHBOARD = Command("live telemetry in a browser (http://127.0.0.1:8765)",
                     "offboard.dashboard.server:add_arguments", "offboard.dashboard.server:main", 40)
 TELEMETRY = Command("telemetry tools", "offboard.telemetry.echo:add_telemetry_commands", None, 41)
-LOG = Command("flight logs: list, report, replay, export", "flight_logs.cli:add_log_parser", None, 50)
+LOG = Command("flight logs: list, report, replay, export", "offboard.flightlog.cli:add_log_parser", None, 50)
 CONFIG = Command("print the effective config, or the reference of every key",
                  "offboard.cli:add_config_arguments", "offboard.cli:config_main", 60)
 SCENARIOS = Command("list the built-in scenarios", "offboard.cli:add_no_arguments", "offboard.cli:scenarios_main", 61)

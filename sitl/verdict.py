@@ -14,9 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from offboard.control.controller import O_SAT
+from offboard.control.records import MEASURED
 from offboard.safety import LossOfControl
-from sitl.world import TR_POS, TR_QUAT, TR_VEL
 
 COMPLETED, ABORTED, LOST_CONTROL, LINK_FAILSAFE = "completed", "aborted", "lost_control", "link_failsafe"
 VERDICTS = (COMPLETED, ABORTED, LOST_CONTROL, LINK_FAILSAFE)
@@ -30,19 +29,19 @@ _FROM_APP = {"completed": COMPLETED, "aborted": ABORTED, "refused": ABORTED, "er
 
 
 def truth_loss_of_control(cfg, sc, t: np.ndarray, truth: np.ndarray) -> tuple[int, str]:
-    """(row, reason) of the first truth sample that shows a vehicle out of
-    control, (-1, '') if none."""
+    """(row, reason) of the first truth sample (TRUTH rows) that shows a
+    vehicle out of control, (-1, '') if none."""
     if truth.shape[0] == 0:
         return -1, ""
-    pos, vel, q = truth[:, TR_POS:TR_POS + 3], truth[:, TR_VEL:TR_VEL + 3], truth[:, TR_QUAT:TR_QUAT + 4]
-    bad = ~np.all(np.isfinite(truth[:, :TR_VEL + 3]), axis=1) | ~np.all(np.isfinite(q), axis=1)
+    st = truth["state"]
+    pos, vel, q = st["position"], st["velocity"], st["q"]
+    bad = ~np.all(np.isfinite(pos), axis=1) | ~np.all(np.isfinite(vel), axis=1) | ~np.all(np.isfinite(q), axis=1)
     impact = (pos[:, 2] > -GROUND_ZONE_M) & (vel[:, 2] > IMPACT_SPEED_M_S)
     # the same envelope and box as the app's detector, on the true state
     det = LossOfControl(cfg.safety, sc, float(t[1] - t[0]) if t.size > 1 else 1.0)
-    x = np.zeros((truth.shape[0], 13))
-    x[:, 0:3], x[:, 3:7], x[:, 7:10] = pos, q, vel
-    x[:, 3] = np.where(bad, 1.0, x[:, 3])
-    x[bad] = np.nan_to_num(x[bad])
+    x = np.zeros(truth.shape[0], MEASURED)
+    x["position"], x["q"], x["velocity"] = np.nan_to_num(pos), np.nan_to_num(q), np.nan_to_num(vel)
+    x["q"][:, 0] = np.where(bad, 1.0, x["q"][:, 0])
     k_det, why_det = det.first(x, np.zeros(truth.shape[0]))
     k_imp = int(np.argmax(impact)) if np.any(impact) else -1
     k_bad = int(np.argmax(bad)) if np.any(bad) else -1
@@ -66,7 +65,7 @@ def flight_verdict(cfg, sc, rec, n: int, app_status: str | None = None, app_mess
         reason = "" if verdict == COMPLETED else app_message
     else:
         det = LossOfControl(cfg.safety, sc, float(t[1] - t[0]) if t.size > 1 else 1.0)
-        k, why = det.first(rec.view("x")[:n], rec.view("out")[:n, O_SAT])
+        k, why = det.first(rec.view("meas")[:n], rec.view("out")["rotors"]["saturation"][:n])
         if k >= 0:
             verdict, reason = LOST_CONTROL, f"{why} at t = {t[k]:.2f} s"
     if verdict in (COMPLETED, LINK_FAILSAFE, ABORTED):

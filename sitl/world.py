@@ -6,22 +6,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from flight_logs.summary import Series
 from offboard.config import Config, VehicleConfig, build, deep_merge, to_dict
-from offboard.control.controller import O_ET, O_FEST, O_SAT, R_FCMD, R_TRACK
-from offboard.flight import FlightComputer, FlightRecord
+from offboard.flight import FlightComputer, FlightRecord, series_from_record  # noqa: F401 - re-exported
 from offboard.geometry import euler_to_rot
 from offboard.mission import Scenario
-from sitl.loop import (TR_EENV, TR_FN, TR_HSPR, TR_KE, TR_LAM, TR_PENV, TR_POS, TR_QUAT,  # noqa: F401
-                       TR_SIZE, TR_STORAGE, TR_VEL, TR_W, controller_truth_into, plant_truth_into)
+# the truth record lives with the compiled loop; consumers that must not
+# import the harness (telemetry, the log) read it by its field names
+from sitl.loop import TRUTH, controller_truth_0d, plant_truth_0d  # noqa: F401
 from sitl.physics.contact import W_SIZE
 from sitl.physics.vehicle import Plant
-
-# names of the truth columns, for consumers that must not import the harness
-# (telemetry, the log): FlightRecord.truth_fields
-TRUTH_FIELDS = {"pos": TR_POS, "vel": TR_VEL, "quat": TR_QUAT, "omega": TR_W, "f_n": TR_FN,
-                "p_env": TR_PENV, "e_env": TR_EENV, "kinetic": TR_KE, "h_spr": TR_HSPR,
-                "storage": TR_STORAGE, "lam": TR_LAM}
 
 
 def walls_array(sc: Scenario) -> np.ndarray:
@@ -35,8 +28,8 @@ def walls_array(sc: Scenario) -> np.ndarray:
 
 
 def truth_record(capacity: int) -> FlightRecord:
-    """A flight record with the harness's truth columns."""
-    return FlightRecord(TR_SIZE, capacity=capacity, truth_fields=TRUTH_FIELDS)
+    """A flight record with the harness's truth rows."""
+    return FlightRecord(TRUTH, capacity=capacity)
 
 
 def plant_vehicle(cfg: Config, sc: Scenario):
@@ -55,7 +48,7 @@ def make_plant(cfg: Config, sc: Scenario, true_vehicle=None) -> Plant:
 
 
 class TruthProbe:
-    """Reads the plant's truth each period into a TR_* row.
+    """Reads the plant's truth each period into a TRUTH record.
 
     Two halves, so that the MAVLink plant (which has no controller) and the
     app (which has no plant) can each fill theirs: ``sample_plant`` (the
@@ -66,7 +59,7 @@ class TruthProbe:
     def __init__(self, plant: Plant, fc: FlightComputer | None, sc: Scenario, model_mass: float):
         self.plant = plant
         self.fc = fc
-        self.row = np.zeros(TR_SIZE)
+        self.row = np.zeros((), TRUTH)
         self.wall_n = None
         if sc.walls:
             n = np.asarray(sc.walls[sc.contact_wall].normal, float)
@@ -77,20 +70,19 @@ class TruthProbe:
         self.e_grav = 0.0
         self.z0 = float(plant.pos[2])
 
-    def sample_plant(self, r: np.ndarray | None = None) -> np.ndarray:
+    def sample_plant(self, r=None):
         pl = self.plant
         r = self.row if r is None else r
-        plant_truth_into(pl.ps, pl.truth, pl.mass, pl.J, self.dm_g, self.z0, r)
+        plant_truth_0d(pl.ps, pl.truth, pl.mass, pl.J, self.dm_g, self.z0, r)
         return r
 
-    def sample(self) -> np.ndarray:
+    def sample(self):
         return complete_truth(self.sample_plant(), self.fc.controller)
 
 
-def complete_truth(r: np.ndarray, ctl) -> np.ndarray:
+def complete_truth(r, ctl):
     """The controller's half of a truth row (right after its step)."""
-    controller_truth_into(r, ctl.state, ctl.out, ctl.r_tip, ctl.Kt, ctl.Go, ctl.tank_enabled,
-                          ctl.topology == "paper")
+    controller_truth_0d(r, ctl.state, ctl.out, ctl.model, ctl.tank_enabled, ctl.topology == "paper")
     return r
 
 
@@ -99,8 +91,7 @@ class AppTruth:
     half of the row keyed by the state's time_usec, completed with the
     controller's half right after its step."""
 
-    width = TR_SIZE
-    fields = TRUTH_FIELDS
+    dtype = TRUTH
 
     def __init__(self, plant_half):
         self.plant_half = plant_half     # time_usec -> row | None
@@ -110,16 +101,3 @@ class AppTruth:
         if r is not None:
             complete_truth(r, controller)
         return r
-
-
-def series_from_record(rec: FlightRecord, phase_names, tank_enabled, n: int | None = None) -> Series:
-    """The summary's series from the first ``n`` rows (default: all)."""
-    n = rec.n if n is None else min(n, rec.n)
-    out, ref, tr = rec.view("out")[:n], rec.view("ref")[:n], rec.view("truth")[:n]
-    track = ref[:, R_TRACK] > 0.5
-    return Series(t=rec.view("t")[:n], phase=rec.view("phase")[:n], phase_names=list(phase_names),
-                  tracking=track, f_cmd=np.where(track, ref[:, R_FCMD], 0.0), f_true=tr[:, TR_FN],
-                  f_est=out[:, O_FEST], storage=tr[:, TR_STORAGE], env_energy=tr[:, TR_EENV],
-                  tank=out[:, O_ET], sat=out[:, O_SAT])
-
-

@@ -13,10 +13,10 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from flight_logs.reader import read_flight
-from flight_logs.recorder import ULogSink
-from flight_logs.report import report_text
-from flight_logs.reader import summary_from_log
+from offboard.flightlog.reader import read_flight
+from offboard.flightlog.recorder import ULogSink
+from offboard.flightlog.report import report_text
+from offboard.flightlog.reader import summary_from_log
 from offboard.config import load_config
 from offboard.mission import load_scenario
 from sitl.autopilot import streams

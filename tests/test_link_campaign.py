@@ -16,8 +16,8 @@ import struct
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from flight_logs.reader import read_flight
-from flight_logs.recorder import ULogSink
+from offboard.flightlog.reader import read_flight
+from offboard.flightlog.recorder import ULogSink
 from offboard.config import load_config
 from offboard.mission import load_scenario
 from sitl.inproc import run_inproc

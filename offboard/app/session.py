@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from offboard.airframe import thrust_to_command
-from offboard.control.controller import O_CMD, O_SAT, R_DIR, R_FCMD, R_PC, R_RC, R_SIZE, R_TRACK
+from offboard.control.records import MEASURED, REFERENCE, all_finite, assign as assign_record, new as new_record
 from offboard.flight import FlightComputer, FlightRecord
 from offboard.geometry import quat_to_rot
 from offboard.mission import Scenario, effective_config
@@ -94,7 +94,7 @@ class OffboardApp:
         self.n_flight = int(round(scenario.duration_s / self.Ts))
         self.loss_of_control = LossOfControl(cfg.safety, scenario, self.Ts)
         ts = truth_source
-        self.rec = FlightRecord(ts.width if ts else 0, truth_fields=ts.fields if ts else None, capacity=self.n_flight + int(exit_hold_s / self.Ts) + 64)
+        self.rec = FlightRecord(ts.dtype if ts else None, capacity=self.n_flight + int(exit_hold_s / self.Ts) + 64)
         n_per = cfg.link.state_timeout_periods
         # a gap of n_per periods in the state clock is lost states; a wall-clock
         # stall_timeout_s without a command sent is a stalled app or link
@@ -114,8 +114,8 @@ class OffboardApp:
         self.land_timeout_s = land_timeout_s
         self.prime_s = prime_s
         self.stream_rate_hz = cfg.link.stream_rate_hz or self.fc.controller.rate_hz
-        self.x = np.zeros(13)
-        self._x_new = np.zeros(13)
+        self.x = new_record(MEASURED)        # the latest fused state
+        self._x_new = new_record(MEASURED)
         self.have_state = False
         self._last_tu = -1
         self._last_state_wall = 0.0
@@ -128,7 +128,7 @@ class OffboardApp:
         self.commanding = False
         self._t0_us = None
         self._exit_k0 = None
-        self._exit_ref = np.zeros(R_SIZE)
+        self._exit_ref = new_record(REFERENCE)
         self._exit_reason = ""
         self._land_requested = False
         self._abort = 0
@@ -260,14 +260,14 @@ class OffboardApp:
                 self.commanding = False
                 self.stage = "landing"
 
-    def _on_state(self, tu: int, x_in: np.ndarray, t_in: int) -> None:
+    def _on_state(self, tu: int, x_in, t_in: int) -> None:
         try:
             self._control_step(tu, x_in, t_in or time.perf_counter_ns())
         except Exception as e:  # noqa: BLE001 - never a crashed loop: stop commanding, say why
             self._trip(f"internal error in the control step ({e!r})")
             raise
 
-    def _control_step(self, tu: int, x_in: np.ndarray, t_in: int) -> None:
+    def _control_step(self, tu: int, x_in, t_in: int) -> None:
         last = self._last_tu
         verdict, why = self.watchdog.check_state(tu, last, self.commanding, self._t0_us is not None)
         if verdict != FRESH:
@@ -285,7 +285,7 @@ class OffboardApp:
         if last >= 0 and self._t0_us is not None and self.commanding:
             st["lost"] += max(0, int(round((tu - last) / self.Ts_us)) - 1)
         x = self._x_new
-        x[:] = x_in
+        assign_record(x, x_in)
         self._last_tu = tu
         self._last_state_wall = time.monotonic()
         self._n_states += 1
@@ -327,7 +327,7 @@ class OffboardApp:
             if k - self._exit_k0 >= self.exit_hold_periods and not self._land_requested:
                 self._request_land()
         # -- the command goes out first, unless control is lost ----------
-        lost = self.loss_of_control.check(x, out[O_SAT])
+        lost = self.loss_of_control.check(x, out["rotors"]["saturation"])
         if lost:
             self._trip(lost, status="lost_control", what="LOST CONTROL")
         elif (self.max_state_age_ns is not None and stamp
@@ -335,7 +335,7 @@ class OffboardApp:
             st["late"] += 1              # the step itself was held up: this command is stale too
         else:
             a_ms = (time.time_ns() - stamp) / 1e6 if stamp else float("nan")
-            self.link.send_rotors(tu, out[O_CMD:O_CMD + 6])
+            self.link.send_rotors(tu, out["rotors"]["command"])
             self._last_cmd_wall = time.monotonic()
             st["state_age_ms"] = a_ms
             if a_ms > st["max_state_age_ms"]:
@@ -366,21 +366,20 @@ class OffboardApp:
         self._last_cmd_wall = time.monotonic()
         self._event("armed in OFFBOARD: the flight starts with the next state")
 
-    def _begin_exit(self, k: int, x: np.ndarray) -> None:
+    def _begin_exit(self, k: int, x) -> None:
         """Tracking off; the command frame where the end-effector is now,
         backed away from the surface; the controller keeps the vehicle there."""
         self.stage = "exit"
         self._exit_k0 = k
         ref = self._exit_ref
-        ref[:] = self.fc.ref
+        assign_record(ref, self.fc.ref)
         _, RC = self.fc.controller.command_frame
-        R = quat_to_rot(x[3:7])
-        pE = x[0:3] + R @ self.fc.controller.r_tip
-        d = ref[R_DIR:R_DIR + 3]
-        ref[R_PC:R_PC + 3] = pE - self.backoff_m * d
-        ref[R_RC:R_RC + 9] = RC.reshape(9)
-        ref[R_FCMD] = 0.0
-        ref[R_TRACK] = 0.0
+        R = quat_to_rot(x["q"])
+        pE = x["position"] + R @ self.fc.controller.model["r_tip"]
+        ref["command_position"] = pE - self.backoff_m * ref["direction"]
+        ref["command_rotation"] = RC
+        ref["force_cmd_N"] = 0.0
+        ref["tracking"] = 0.0
         why = self._exit_reason or "scenario complete"
         self._event(f"{why} at t = {k * self.Ts:.3f} s: tracking off, holding {self.backoff_m:.2f} m back "
                     f"for {self.exit_hold_periods * self.Ts:.1f} s, then landing")
@@ -441,7 +440,7 @@ class OffboardApp:
         a = ctl.airframe
         lam_hover = np.empty(6)
         while self._priming:
-            R = quat_to_rot(self.x[3:7]) if self.have_state else np.eye(3)
+            R = quat_to_rot(self.x["q"]) if self.have_state else np.eye(3)
             W = np.zeros(6)
             W[3:] = R.T @ np.array([0.0, 0.0, -self.cfg.vehicle.mass_kg * self.cfg.vehicle.gravity_m_s2])
             lam_hover, _ = a.allocate(W)
@@ -538,10 +537,10 @@ class OffboardApp:
         if time.monotonic() - self._last_state_wall > 0.5:
             raise Refused("the estimator stopped: no fused state for > 0.5 s")
         x = self.x
-        if not np.all(np.isfinite(x)) or np.max(np.abs(x[0:3])) > 1e4:
+        if not all_finite(x) or np.max(np.abs(x["position"])) > 1e4:
             raise Refused("the estimate is not finite or not local (|position| > 10 km)")
-        R = quat_to_rot(x[3:7])
-        pE = x[0:3] + R @ self.fc.controller.r_tip
+        R = quat_to_rot(x["q"])
+        pE = x["position"] + R @ self.fc.controller.model["r_tip"]
         pC = np.asarray(self.sc.phases[0].command_position_m, float)
         off = float(np.linalg.norm(pE - pC))
         if off > 1.0:

@@ -36,7 +36,7 @@ import numpy as np
 from offboard.airframe import Airframe
 from offboard.mavlink.codec import odometry_fields
 from offboard.mission import effective_config
-from sitl.world import TR_SIZE, TruthProbe, make_plant
+from sitl.world import TRUTH, TruthProbe, make_plant
 from sitl.physics.sensors import FusedStateSensor
 
 from .commander import CRITICAL, INFO, SP_ACTUATOR, WARNING, Commander, CommanderParams, Mode
@@ -348,12 +348,12 @@ class Autopilot:
         now = self.now_us()
         self.last_state_us = now
         if self.record_truth:
-            self._truth[now] = self.probe.sample_plant(np.full(TR_SIZE, np.nan))
+            self._truth[now] = self.probe.sample_plant(np.full((), np.nan, TRUTH))
         self._last_publish_wall = time.monotonic()
         self.server.state_published()
 
     def truth_for(self, time_usec: int) -> np.ndarray | None:
-        """The plant's truth row (sitl.inproc TR_* layout, plant half) at the
+        """The plant's truth row (a TRUTH record of sitl.loop, plant half) at the
         state stamped ``time_usec``; rows are handed out once."""
         return self._truth.pop(time_usec, None)
 

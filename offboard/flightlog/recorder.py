@@ -4,11 +4,11 @@
 period (``run_inproc(..., sinks=[sink])`` or the MAVLink app).  It costs
 ~0.1 µs: rows stay in the FlightRecord, and every ``batch_s`` (default
 0.1 s) the pending rows are packed -- every topic of every row, in one
-compiled call (numba) -- into one buffer that the ULog writer's thread
-writes (:mod:`flight_logs.ulog`).  A crash loses at most
+compiled call (:mod:`flight_logs.packer`) -- into one buffer that the ULog
+writer's thread writes (:mod:`flight_logs.ulog`).  A crash loses at most
 ``batch_s + flush_interval_s`` of flight (0.35 s by default).
 
-What a log holds (see :mod:`flight_logs.layout` for every field):
+What a log holds (see :mod:`offboard.flightlog.topics`: derived from the records):
 
 * data, at control rate: ``state``, ``reference``, ``controller_wrench``,
   ``observer``, ``energy_tank``, ``rotors``; in simulation also the plant's
@@ -43,19 +43,17 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from flight_logs import layout, toml_text
-from offboard._jit import njit
+from flight_logs import toml_text
+from flight_logs.packer import RowPacker
 from flight_logs.tlog import TLogWriter
 from flight_logs.ulog import ULogWriter, _info_payload, _msg
+
+from . import topics as layout
 
 __all__ = ["ULogSink", "open_flight_log", "open_tlog", "log_file_name", "config_parameters",
            "software_version"]
 
 _log = logging.getLogger(__name__)
-
-_NP_TYPES = {"double": "<f8", "float": "<f4", "uint8_t": "u1", "uint32_t": "<u4",
-             "int32_t": "<i4", "uint64_t": "<u8"}
-
 
 # ---------------------------------------------------------------------------
 # naming, version, config as parameters
@@ -140,7 +138,7 @@ def config_parameters(cfg) -> tuple[dict[str, int | float], dict[str, str]]:
     Dotted keys (``controller.rate_hz``); lists expanded as ``key_0, key_1...``;
     bools as 0/1.  ULog stores parameters as float32: the exact values are in
     the ``config_toml`` info."""
-    from offboard.config import flatten, to_dict
+    from ..config import flatten, to_dict
     params: dict[str, int | float] = {}
     infos: dict[str, str] = {}
     for key, value in flatten(to_dict(cfg)).items():
@@ -204,110 +202,23 @@ class _FlightWriter(ULogWriter):
             self._reject(f"info {key!r}", e)
 
 
-# kinds of a packed element
-_K_F8, _K_F4, _K_U1, _K_U4, _K_TS = 0, 1, 2, 3, 4
-_KIND = {"double": _K_F8, "float": _K_F4, "uint8_t": _K_U1, "uint32_t": _K_U4}
-_SRC = {name: k for k, name in enumerate(layout.SOURCES)}
-SIM_TRUTH_COLUMNS = range(layout.SOURCE_WIDTH["truth"])
-SOURCE_REF, SOURCE_OUT = layout.SOURCE_WIDTH["ref"], layout.SOURCE_WIDTH["out"]
+def _warm_up(packer: RowPacker, truth) -> None:
+    """Compile / load the packing kernel now, not at the first row."""
+    from ..flight import FlightRecord
+    rec = FlightRecord(truth, capacity=1)
+    rec.n = 1
+    packer.pack(_blocks(rec, packer), 0, 1)
 
 
-@njit
-def _pack_rows(raw, a, b, t, phase, x, ref, out, truth, plan):
-    """Fill ``raw[0:b-a]`` (one row bundle per line, headers preset) from
-    FlightRecord rows [a, b).  ``plan``: (src, col, byte offset, kind) per
-    element.  Little-endian byte copies through 1-element views, so fields
-    need no alignment (ULog is packed)."""
-    f8 = np.empty(1, np.float64)
-    f8b = f8.view(np.uint8)
-    f4 = np.empty(1, np.float32)
-    f4b = f4.view(np.uint8)
-    u8 = np.empty(1, np.uint64)
-    u8b = u8.view(np.uint8)
-    u4 = np.empty(1, np.uint32)
-    u4b = u4.view(np.uint8)
-    nt = truth.shape[1]
-    for r in range(b - a):
-        i = a + r
-        line = raw[r]
-        u8[0] = np.uint64(np.rint(t[i] * 1e6))
-        for k in range(plan.shape[0]):
-            src = plan[k, 0]
-            col = plan[k, 1]
-            off = plan[k, 2]
-            kind = plan[k, 3]
-            if kind == 4:
-                for j in range(8):
-                    line[off + j] = u8b[j]
-                continue
-            if src == 0:
-                v = t[i]
-            elif src == 1:
-                v = float(phase[i])
-            elif src == 2:
-                v = x[i, col]
-            elif src == 3:
-                v = ref[i, col]
-            elif src == 4:
-                v = out[i, col]
-            else:
-                v = truth[i, col] if col < nt else np.nan
-            if kind == 0:
-                f8[0] = v
-                for j in range(8):
-                    line[off + j] = f8b[j]
-            elif kind == 1:
-                f4[0] = v
-                for j in range(4):
-                    line[off + j] = f4b[j]
-            elif kind == 2:
-                line[off] = np.uint8(v) if v >= 0.0 and v < 256.0 else np.uint8(0)
-            else:
-                u4[0] = np.uint32(v) if v >= 0.0 and v < 4294967296.0 else np.uint32(0)
-                for j in range(4):
-                    line[off + j] = u4b[j]
+def _blocks(rec, packer: RowPacker) -> list:
+    return [getattr(rec, name) for name in packer.sources]
 
 
-class _RowPacker:
-    """FlightRecord rows [a, b) -> the bytes of one ULog 'D' message per topic
-    per row, interleaved row by row, in one compiled call per batch."""
-
-    def __init__(self, specs, ulog_topics, capacity: int):
-        self.heads = []        # (offset, header bytes: uint16 size, 'D', uint16 msg_id)
-        plan = []
-        off = 0
-        for spec, topic in zip(specs, ulog_topics):
-            self.heads.append((off, topic._head))
-            off += len(topic._head)
-            plan.append((0, 0, off, _K_TS))
-            off += 8
-            for f in spec.fields:
-                kind = _KIND[f.type]
-                size = np.dtype(_NP_TYPES[f.type]).itemsize
-                for c in f.columns():
-                    plan.append((_SRC[f.src], c, off, kind))
-                    off += size
-        self.itemsize = off
-        self.plan = np.asarray(plan, np.int64)
-        self._alloc(capacity)
-
-    def _alloc(self, capacity: int) -> None:
-        self.raw = np.zeros((capacity, self.itemsize), np.uint8)
-        for off, head in self.heads:
-            self.raw[:, off:off + len(head)] = np.frombuffer(head, np.uint8)
-
-    def warm_up(self) -> None:
-        from offboard.flight import FlightRecord
-        rec = FlightRecord(len(SIM_TRUTH_COLUMNS), capacity=1)
-        rec.append(0.0, 0, np.zeros(13), np.zeros(SOURCE_REF), np.zeros(SOURCE_OUT))
-        self.pack(rec, 0, 1)
-
-    def pack(self, rec, a: int, b: int) -> bytes:
-        n = b - a
-        if n > self.raw.shape[0]:
-            self._alloc(max(n, 2 * self.raw.shape[0]))
-        _pack_rows(self.raw, a, b, rec.t, rec.phase, rec.x, rec.ref, rec.out, rec.truth, self.plan)
-        return self.raw[:n].tobytes()
+def _any_finite(a) -> bool:
+    """Any float of a structured array (nested too) finite?"""
+    if a.dtype.names is None:
+        return bool(np.isfinite(a).any())
+    return any(_any_finite(a[name]) for name in a.dtype.names)
 
 
 class ULogSink:
@@ -316,10 +227,11 @@ class ULogSink:
     ``path``: the .ulg file (:meth:`for_flight` / :func:`open_flight_log`
     name it in a log dir).  ``cfg``/``scenario``: what is flown; the
     scenario's ``[config]`` table is applied on top of ``cfg`` as the flight
-    loop does.  ``sim_truth``: log the FlightRecord's truth columns (``TR_*``)
-    as ``sim_truth_*`` topics; None (default) decides on the first batch
-    (0.1 s): truth is logged if the record has any there (a real flight's
-    truth columns are NaN).  ``link_stats``: a callable returning a mapping
+    loop does.  ``truth``: the dtype of the truth rows the harness records
+    beside the flight (None: a real flight; no truth topics).  ``sim_truth``:
+    log the FlightRecord's truth rows as ``sim_truth_<group>`` topics; None
+    (default) decides on the first batch (0.1 s): truth is logged if the
+    record has any there (a real flight's truth rows are NaN).  ``link_stats``: a callable returning a mapping
     (or dataclass/object) with any of ``rate_hz, latency_ms, drops,
     bad_packets, received, stale``; called on the control thread once per
     batch.  ``tlog``: also open ``<same name>.tlog`` as :attr:`tlog` for the
@@ -331,7 +243,7 @@ class ULogSink:
     """
 
     def __init__(self, path: str | os.PathLike, cfg, scenario, *, rate_hz: float | None = None,
-                 transport: str = "inproc", lockstep: bool = True, sim_truth: bool | None = None,
+                 transport: str = "inproc", lockstep: bool = True, truth=None, sim_truth: bool | None = None,
                  link_stats: Callable[[], Any] | None = None, tlog: bool = False,
                  batch_s: float = 0.1, flush_interval_s: float = 0.25,
                  max_buffer_bytes: int = 16 << 20, on_warning: Callable[[str], None] | None = None,
@@ -341,7 +253,9 @@ class ULogSink:
         self.scenario = scenario
         self.path = os.fspath(path)
         self.rate_hz = float(rate_hz or cfg.controller.rate_hz)
-        self.sim_truth = sim_truth      # None until decided
+        self.truth_dtype = truth
+        self.sim_truth = sim_truth if truth is not None else False     # None until decided
+        sim_truth = self.sim_truth
         self._warn_cb = on_warning if on_warning is not None else _log.warning
         self._warned: set[str] = set()
         self._link_stats = link_stats
@@ -386,14 +300,18 @@ class ULogSink:
             w.add_info(k, v)
         # every topic is declared (a declared topic without data costs nothing);
         # the truth topics get data only if the flight has truth
-        specs = layout.topics(True)
+        specs = layout.row_topics(truth)
         topics = [w.add_topic(spec.name, spec.ulog_fields()) for spec in specs]
         self._link_topic = w.add_topic(layout.LINK_TOPIC.name, layout.LINK_TOPIC.ulog_fields())
         cap = self._batch + 1
-        self._packers = {True: _RowPacker(specs, topics, cap),
-                         False: _RowPacker(*zip(*[(sp, tp) for sp, tp in zip(specs, topics) if not sp.truth]), cap)}
-        self._packers[True].warm_up()   # compile / load the kernel now, not at the first row
+        plain = [(sp, tp) for sp, tp in zip(specs, topics) if not sp.truth]
+        self._packers = {False: RowPacker(*zip(*plain), layout.SOURCES[:-1], cap)}
+        if truth is not None:
+            self._packers[True] = RowPacker(specs, topics, layout.SOURCES, cap)
+        for p in self._packers.values():   # compile / load the kernels now, not at the first row
+            _warm_up(p, truth)
         self._packer = self._packers[bool(sim_truth)]
+        self._nan_truth = None
         w.start()
         self.tlog: TLogWriter | None = None
         if tlog:
@@ -461,11 +379,10 @@ class ULogSink:
         w = self._writer
         t_last = int(round(float(rec.t[b - 1]) * 1e6))
         if self.sim_truth is None:
-            tr = rec.truth[a:b]
-            self.sim_truth = bool(tr.size and np.isfinite(tr).any())
+            self.sim_truth = rec.truth is not None and _any_finite(rec.truth[a:b])
             self._packer = self._packers[self.sim_truth]
             self._truth_infos(lambda k, v: w.info_late(k, v, t_last))
-        w.write_packed(self._packer.pack(rec, a, b), t_last)
+        w.write_packed(self._packer.pack(self._blocks(rec, b), a, b), t_last)
         ph = rec.phase[a:b]
         if ph[0] != self._last_phase or ph[-1] != ph[0]:
             prev = np.r_[self._last_phase, ph[:-1]]
@@ -486,6 +403,16 @@ class ULogSink:
     def set_link_stats(self, provider: Callable[[], Any] | None) -> None:
         """Who answers for the link (the flight session, once it runs)."""
         self._link_stats = provider
+
+    def _blocks(self, rec, b: int) -> list:
+        """The record's arrays the packer reads; truth asked for but absent
+        from the record (no truth source) is logged as NaN."""
+        blocks = _blocks(rec, self._packer)
+        if "truth" in self._packer.sources and rec.truth is None:
+            if self._nan_truth is None or len(self._nan_truth) < b:
+                self._nan_truth = np.full(max(b, 2 * rec.cap), np.nan, self.truth_dtype)
+            blocks[-1] = self._nan_truth
+        return blocks
 
     def _link_values(self) -> list:
         stats: Mapping | None = None
