@@ -89,7 +89,7 @@ def test_offboard_loss_with_hold_as_the_action_holds_where_it_was():
     texts = [t for _, t in ap.events]
     assert any(t.startswith("mode AUTO_LOITER (failsafe)") for t in texts)
     assert ap.armed and ap.failsafe and ap.mode_name == "AUTO_LOITER"
-    pos_at_cut = res.record.view("x")[-1, 0:3]
+    pos_at_cut = res.record.view("meas")["position"][-1]
     assert np.linalg.norm(ap.plant.pos - pos_at_cut) < 0.2     # held near where the commands stopped
     assert res.status == "failsafe" and "still armed" in res.message and "take over manually" in res.message
 

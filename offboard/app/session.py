@@ -614,7 +614,9 @@ class OffboardApp:
                                                                      if self.max_state_age_ns is None else 0.0))
                 if why:
                     self._trip(why)
-            elif self.commanding and self._t0_us is None and time.monotonic() - self._last_state_wall > 1.0:
+            elif (self.commanding and self._t0_us is None
+                  and time.monotonic() - self._last_state_wall > max(1.5, self.state_timeout_s)):
+                # a lockstep plant re-sends a lost first state after its 1 s grace
                 self._trip("no state after arming")
 
     async def _wait_flight_end(self) -> None:

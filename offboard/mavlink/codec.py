@@ -196,4 +196,6 @@ def warm_kernels() -> None:
     x[3] = 1.0
     f = np.empty(13)
     encode_odometry(x, f)
-    _checked_kernel(f, np.empty(13), _QUAT_TOL, True)
+    out = new_record(MEASURED)
+    _checked_kernel(f, out, _QUAT_TOL, True)
+    _checked_kernel(f, out, _QUAT_TOL, False)
