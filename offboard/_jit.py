@@ -13,8 +13,8 @@ controller running the old code).  So the cache lives in a folder named
 after a hash of every source file of the project's packages that can take
 part in compiled code -- those that mention ``njit``, ``numba`` or a
 ``dtype`` (kernels, and the records and constants they freeze in)
-(``~/.cache/hexa/numba/<hash>``, or under ``NUMBA_CACHE_DIR`` when that is
-set): an edit to any of them starts a fresh cache, an edit to the app or the
+(``~/.cache/hexa/numba/<checkout>/<hash>``, or under ``NUMBA_CACHE_DIR`` when
+that is set): an edit to any of them starts a fresh cache, an edit to the app or the
 CLI does not.  Where no cache folder can be
 written, kernels compile in memory (no disk cache at all).
 """
@@ -56,6 +56,8 @@ def source_hash() -> str:
 def _cache_dir() -> str | None:
     base = os.environ.get("NUMBA_CACHE_DIR") or os.path.join(
         os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"), "hexa", "numba")
+    # one folder per checkout, so that several checkouts never evict each other
+    base = os.path.join(base, hashlib.sha256(str(_ROOT).encode()).hexdigest()[:12])
     d = os.path.join(base, source_hash())
     try:
         os.makedirs(d, exist_ok=True)
