@@ -36,7 +36,10 @@ class SimResult:
 def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: int | None = None,
                realtime: bool = False) -> SimResult:
     """Fly the scenario in one process; ``sinks`` get ``on_row(rec, i)``.
-    ``realtime`` paces the loop on the wall clock (for live telemetry)."""
+    ``realtime`` paces the loop on the wall clock (for live telemetry).
+    Setup -- building the flight and compiling (or loading) the kernels -- is
+    timed apart (``setup_wall_s``) and never counted in ``real_time_factor``."""
+    setup0 = time.perf_counter()
     cfg = effective_config(cfg, sc)
     fc = FlightComputer(cfg, sc)
     Ts = fc.Ts
@@ -56,15 +59,28 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
     n_sub = max(1, int(round(Ts / plant.h)))
     # chunks of compiled periods; the sinks see every new row in between
     chunk = 1 if realtime else (max(1, int(round(0.1 / Ts))) if sinks else n)
-    wall0 = time.perf_counter()
-    k = 0
-    while k < n:
-        k1 = min(n, k + chunk)
+
+    def fly(k, k1):
         fly_periods(k, k1, Ts, n_sub, ctl.state, ctl.params, ctl.model, ctl.tank_enabled, ctl.topology == "paper",
                     sensor.state, sensor.params, noise,
                     plant.ps, plant.q, plant.J, plant.J_inv, plant.M, plant.r_tip, plant.feet, plant.walls,
                     plant.truth, plant.q[Q_LAM_MAX], plant.curve_k, probe.dm_g, probe.z0,
                     rec.t, rec.meas, rec.ref, rec.out, rec.truth)
+
+    fly(0, 0)               # compiles (or loads) the loop: setup, not flight
+    for s in sinks:         # sinks with kernels of their own compile now too
+        warm = getattr(s, "warm", None)
+        if callable(warm):
+            try:
+                warm()
+            except Exception:  # noqa: BLE001 - a sink never stops the loop
+                pass
+    wall0 = time.perf_counter()
+    setup = wall0 - setup0
+    k = 0
+    while k < n:
+        k1 = min(n, k + chunk)
+        fly(k, k1)
         for i in range(k, k1):
             rec.n = i + 1
             for s in sinks:
@@ -81,7 +97,7 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
     wall = time.perf_counter() - wall0
     meta = {"scenario": sc.name, "transport": "inproc", "lockstep": not realtime,
             "sim_time_s": n * Ts, "wall_time_s": wall, "real_time_factor": n * Ts / wall if wall > 0 else None,
-            "control_rate_hz": fc.controller.rate_hz, "tank_topology": cfg.tank.topology}
+            "control_rate_hz": fc.controller.rate_hz, "tank_topology": cfg.tank.topology, "setup_wall_s": setup}
     summary = summarize(series_from_record(rec, [p.name for p in sc.phases]),
                         tank_enabled=cfg.tank.enabled, meta=meta)
     summary.update(flight_verdict(cfg, sc, rec, n))
