@@ -247,8 +247,9 @@ def test_log_report_gives_the_same_figures_as_the_flights_summary(flight, tmp_pa
     got = json.loads(out.read_text())
     want = json.loads(json.dumps(res.summary))
     assert got.pop("log_path") == str(path)
-    # the verdict judges the harness's truth: the log copies it from the flight and says so
-    assert got.pop("keys_from_flight_summary") == ["verdict", "verdict_reason"]
+    # the verdict judges the harness's truth, setup is wall time: the log copies them from the
+    # flight and says so
+    assert set(got.pop("keys_from_flight_summary")) == {"setup_wall_s", "verdict", "verdict_reason"}
     assert got == want                                  # exact: what the summary needs is logged as double
     text = capsys.readouterr().out
     assert "same figures as the flight's summary" in text and "regulate" in text
