@@ -103,6 +103,36 @@ class VehicleConfig:
     gravity_m_s2: float = _f(9.81, "m/s^2", "gravity", positive)
 
 
+def _rotor_index(v):
+    return None if 0 <= v <= 6 else "must be 0 (none) or a rotor number 1..6"
+
+
+@dataclass(frozen=True)
+class PlantConfig(VehicleConfig):
+    """The TRUE vehicle of a simulation (a scenario's ``[plant]`` table): every
+    vehicle key, where it differs from the controller's model, plus the faults
+    of a real airframe that the model does not have at all.  Defaults are the
+    fault-free vehicle."""
+    com_offset_m: list = _fl([0.0, 0.0, 0.0], "m", "centre of mass relative to the geometric centre (the rotors' and the tracked frame's origin), FRD; inertia_kg_m2 is about the true CoM", length(3))
+    rotor_thrust_factors: list = _fl([1.0] * 6, "1", "thrust (and drag torque) per command of rotors 1..6, relative to the thrust curve (a +-10 % spread: 0.9..1.1)", both(length(6), lambda v: None if all(0 < x <= 2 for x in v) else "every entry must be in (0, 2]"))
+    weak_rotor: int = _f(0, "", "rotor number 1..6 that delivers only weak_rotor_factor of its thrust (0: none)", _rotor_index)
+    weak_rotor_factor: float = _f(1.0, "1", "thrust of the weak rotor relative to its rotor_thrust_factors entry (0.8: 80 %)", lambda v: None if 0 < v <= 1 else "must be in (0, 1]")
+    battery_sag_per_min: float = _f(0.0, "1/min", "battery sag: thrust per command falls linearly by this fraction per minute of flight (0.1: 90 % after one minute; clamped at 0)", lambda v: None if 0 <= v <= 1 else "must be in [0, 1]")
+    wind_m_s: list = _fl([0.0, 0.0, 0.0], "m/s", "steady wind velocity, NED (blows towards +x for [1, 0, 0])", length(3))
+    drag_coefficient_N_s2_m2: float = _f(0.0, "N s^2/m^2", "air drag on the body, f = c |u - v| (u - v) with u the air velocity and v the vehicle's (c = rho C_D A / 2: ~0.03-0.1 for a 1.6 kg hexarotor; 0: no air)", non_negative)
+    gust_std_m_s: float = _f(0.0, "m/s", "gusts: standard deviation of each NED component of the air velocity added to the wind", non_negative)
+    gust_period_s: float = _f(4.0, "s", "period of the slowest gust component (four incommensurate components down to period / 7.3, amplitude ~ period^(5/6))", positive)
+    gust_seed: int = _f(0, "", "seed of the gust phases (the gust is a fixed function of time per seed)", lambda v: None if v >= 0 else "must be >= 0")
+
+
+def validate_plant(p: PlantConfig, prefix: str = "scenario.plant.") -> PlantConfig:
+    """Cross-field checks of a true vehicle (one line, names the key)."""
+    if (any(p.wind_m_s) or p.gust_std_m_s > 0) and p.drag_coefficient_N_s2_m2 <= 0:
+        raise ConfigError(f"{prefix}drag_coefficient_N_s2_m2 = {p.drag_coefficient_N_s2_m2}: wind and gusts act "
+                          "only through drag, set it > 0 (~0.05)")
+    return p
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     rate_hz: float = _f(250.0, "Hz", "control rate (the paper's experiment ran at 100 Hz)", lambda v: None if 10 <= v <= 2000 else "must be in [10, 2000]")

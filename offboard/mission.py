@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import ConfigError, VehicleConfig, _f, _fl, apply_set, build, length, non_negative, positive, read_toml
+from .config import ConfigError, PlantConfig, _f, _fl, apply_set, build, length, non_negative, positive, read_toml, validate_plant
 from .control.controller import R_DIR, R_FCMD, R_PC, R_RC, R_SIZE, R_TARE, R_TRACK
 from .geometry import euler_to_rot
 
@@ -71,7 +71,7 @@ class Scenario:
     walls: list = field(default_factory=list)
     phases: list = field(default_factory=list)
     config: dict = field(default_factory=dict)   # overrides of the Config (same keys)
-    plant: dict = field(default_factory=dict)    # the TRUE vehicle where it differs from the controller's model (vehicle.* keys)
+    plant: dict = field(default_factory=dict)    # the TRUE vehicle where it differs from the controller's model (PlantConfig: vehicle.* keys and faults)
 
 
 def _build_scenario(data: dict) -> Scenario:
@@ -98,7 +98,7 @@ def _build_scenario(data: dict) -> Scenario:
         raise ConfigError("scenario.config: expected a table")
     if not isinstance(plant, dict):
         raise ConfigError("scenario.plant: expected a table")
-    build(VehicleConfig, plant, "scenario.plant.")   # keys and values checked now, merged onto the model in sim
+    validate_plant(build(PlantConfig, plant, "scenario.plant."))   # checked now, merged onto the model in sim
     return dataclasses.replace(sc, walls=ws, phases=ps, config=cfg, plant=plant)
 
 

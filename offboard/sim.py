@@ -15,7 +15,7 @@ from sitl.physics.sensors import FusedStateSensor
 from sitl.physics.vehicle import Q_LAM_MAX, Plant
 from flight_logs.summary import Series, summarize
 
-from .config import Config, VehicleConfig, build, config_from_dict, deep_merge, to_dict
+from .config import Config, PlantConfig, build, config_from_dict, deep_merge, to_dict, validate_plant
 from .control.controller import O_ET, O_FEST, O_SAT, R_FCMD, R_TRACK
 from .flight import FlightComputer, FlightRecord
 from .geometry import euler_to_rot
@@ -44,11 +44,9 @@ class SimResult:
 
 
 def plant_vehicle(cfg: Config, sc: Scenario):
-    """The TRUE vehicle: the controller's model with the scenario's [plant]
-    overrides (mass/inertia errors); the model itself when there are none."""
-    if not sc.plant:
-        return cfg.vehicle
-    return build(VehicleConfig, deep_merge(to_dict(cfg.vehicle), sc.plant), "scenario.plant.")
+    """The TRUE vehicle (a PlantConfig): the controller's model with the
+    scenario's [plant] overrides (model errors and faults) on top."""
+    return validate_plant(build(PlantConfig, deep_merge(to_dict(cfg.vehicle), sc.plant or {}), "scenario.plant."))
 
 
 def make_plant(cfg: Config, sc: Scenario, true_vehicle=None) -> Plant:
@@ -84,7 +82,7 @@ class TruthProbe:
     def sample_plant(self, r: np.ndarray | None = None) -> np.ndarray:
         pl = self.plant
         r = self.row if r is None else r
-        plant_truth_into(pl.ps, pl.truth, pl.mass, pl.J, self.dm_g, self.z0, r)
+        plant_truth_into(pl.ps, pl.truth, pl.q, pl.J, self.dm_g, self.z0, r)
         return r
 
     def sample(self) -> np.ndarray:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from sitl.physics.sensors import sensor_sample
-from sitl.physics.vehicle import Q_MASS, T_FN, T_PENV, X_EENV, X_LAM, X_P, X_R, X_V, X_W, kinetic_energy, plant_advance
+from sitl.physics.vehicle import T_FN, T_PENV, X_EENV, X_LAM, X_P, X_R, X_V, X_W, kinetic_energy, plant_advance
 
 from ._jit import njit
 from .airframe import command_to_thrust
@@ -37,8 +37,8 @@ TR_SIZE = 25
 
 
 @njit
-def plant_truth_into(ps, truth, mass, J, dm_g, z0, r):
-    """The plant's half of a truth row."""
+def plant_truth_into(ps, truth, q, J, dm_g, z0, r):
+    """The plant's half of a truth row (q: the plant's parameters)."""
     R = ps[X_R:X_R + 9].copy().reshape(3, 3)
     r[TR_POS:TR_POS + 3] = ps[X_P:X_P + 3]
     r[TR_VEL:TR_VEL + 3] = ps[X_V:X_V + 3]
@@ -49,7 +49,7 @@ def plant_truth_into(ps, truth, mass, J, dm_g, z0, r):
     # a model mass error leaves a residual (conservative) gravity field: it
     # belongs to the passive environment's port
     r[TR_EENV] = ps[X_EENV] + dm_g * (ps[X_P + 2] - z0)
-    r[TR_KE] = kinetic_energy(ps, mass, J)
+    r[TR_KE] = kinetic_energy(ps, q, J)
     r[TR_LAM:TR_LAM + 6] = ps[X_LAM:X_LAM + 6]
 
 
@@ -95,7 +95,7 @@ def fly_periods(k0, k1, Ts, n_sub,
         out = rec_out[k]
         controller_step(cs, x, refs[k], sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w, out)
         row = rec_truth[k]
-        plant_truth_into(ps, ptruth, q[Q_MASS], Jp, dm_g, z0, row)
+        plant_truth_into(ps, ptruth, q, Jp, dm_g, z0, row)
         controller_truth_into(row, cs, out, r_tip, Kt, Go, tank_on, paper)
         rec_t[k] = k * Ts
         rec_x[k] = x

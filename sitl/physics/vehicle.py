@@ -7,6 +7,25 @@ State layout ``ps`` (inertial NED, body FRD):
   p (3), v (3, NED), R (9, body->NED, row-major), omega (3, FRD),
   lam (6, rotor thrusts N), E_env (J, energy the environment delivered),
   t (s).
+
+``p``, ``v`` are those of the geometric centre O: the origin of the body
+frame, of the rotor geometry (allocation matrix M) and of the tracked frame
+(what a motion-capture rig and the EKF report).  The true centre of mass may
+sit at ``c`` (Q_COM, FRD) from O; the body is integrated about O exactly
+(Newton for the CoM, Euler about the CoM, no small-offset approximation):
+
+  omega_dot = J_c^-1 (tau_O - c x F - omega x J_c omega)
+  a_O       = F/m - omega_dot x c - omega x (omega x c)     (body frame)
+
+with F, tau_O the force of the rotors, contacts and drag and its torque
+about O (gravity acts at the CoM and is added to a_O in NED) and J_c the
+inertia about the CoM.
+
+The faults of a real airframe that the controller's model lacks: CoM
+offset, per-rotor thrust factors (spread, one weak rotor), battery sag
+(thrust per command decaying over the flight), a rotor time constant that
+differs from the model's, steady wind and gusts acting through a quadratic
+drag law on the body.
 """
 from __future__ import annotations
 
@@ -28,7 +47,7 @@ X_EENV = 24
 X_T = 25
 X_SIZE = 26
 
-# scalar plant parameters
+# plant parameter vector: scalars, then the faults of a real airframe
 Q_MASS = 0
 Q_G = 1
 Q_TAU = 2
@@ -37,7 +56,16 @@ Q_GK = 4      # ground stiffness per foot
 Q_GC = 5      # ground damping per foot
 Q_GMU = 6     # ground friction
 Q_JMIN_INV = 7  # 1 / smallest principal inertia (friction regularisation)
-Q_SIZE = 8
+Q_COM = 8     # 3 centre of mass relative to the geometric centre O, FRD, m
+Q_KROT = 11   # 6 thrust per command of each rotor relative to the thrust curve (spread, weak rotor)
+Q_SAG = 17    # battery sag: thrust per command falls by this fraction per second (linear, >= 0)
+Q_WIND = 18   # 3 steady wind, NED, m/s
+Q_CD = 21     # drag coefficient c of f = c |u - v| (u - v), N s^2/m^2
+Q_GUST_ON = 22  # 1: gusts on
+Q_GUST = 23   # gust table: 3 axes x N_GUST components x (amplitude m/s, angular frequency rad/s, phase rad)
+N_GUST = 4
+GUST_PERIOD_RATIOS = (1.0, 1.9, 3.7, 7.3)   # incommensurate: the sum never repeats within a flight
+Q_SIZE = Q_GUST + 3 * N_GUST * 3
 
 # truth outputs (the controller never reads these)
 T_FTIP = 0    # 3 contact force on the tool tip, NED, N (from walls)
@@ -45,7 +73,9 @@ T_WTOOL = 3   # 6 contact wrench on the body at CoM, FRD (tau, f)  (= -W_int)
 T_FN = 9      # total wall normal force, N (>= 0)
 T_PENV = 10   # power the environment delivers to the vehicle, W
 T_FGND = 11   # total ground normal force, N
-T_SIZE = 12
+T_FAIR = 12   # 3 air drag force on the body, NED, N (wind, gusts, and the vehicle's own motion)
+T_KROT = 15   # 6 thrust factor of each rotor now (spread x weak rotor x battery sag)
+T_SIZE = 21
 
 
 # Scratch layout for one derivative evaluation (no allocation in the loop:
@@ -117,6 +147,58 @@ def _deriv(t, p, v, R, w, Wr, q, J, J_inv, r_tip, feet, walls, ground, d, truth,
             truth[6] = bx
             truth[7] = by
             truth[8] = bz
+    # air drag on the body (at O): f = c |u - v| (u - v), u = wind + gust
+    cd = q[Q_CD]
+    fax = 0.0
+    fay = 0.0
+    faz = 0.0
+    if cd > 0.0:
+        ux, uy, uz = q[Q_WIND], q[Q_WIND + 1], q[Q_WIND + 2]
+        if q[Q_GUST_ON] > 0.5:
+            ux += _gust(q, 0, t)
+            uy += _gust(q, 1, t)
+            uz += _gust(q, 2, t)
+        rx_, ry_, rz_ = ux - v[0], uy - v[1], uz - v[2]
+        sc = cd * math.sqrt(rx_ * rx_ + ry_ * ry_ + rz_ * rz_)
+        fax, fay, faz = sc * rx_, sc * ry_, sc * rz_
+        penv += fax * v[0] + fay * v[1] + faz * v[2]
+        fbx += R[0, 0] * fax + R[1, 0] * fay + R[2, 0] * faz
+        fby += R[0, 1] * fax + R[1, 1] * fay + R[2, 1] * faz
+        fbz += R[0, 2] * fax + R[1, 2] * fay + R[2, 2] * faz
+    # CoM offset c: Euler about the CoM, Newton for the CoM, written for O
+    cx_, cy_, cz_ = q[Q_COM], q[Q_COM + 1], q[Q_COM + 2]
+    g = q[Q_G]
+    # torque about the CoM of every force but gravity (which acts at the CoM):
+    # tau_c = tau_O - c x F
+    tx_ -= cy_ * fbz - cz_ * fby
+    ty_ -= cz_ * fbx - cx_ * fbz
+    tz_ -= cx_ * fby - cy_ * fbx
+    jx = J[0, 0] * wx + J[0, 1] * wy + J[0, 2] * wz
+    jy = J[1, 0] * wx + J[1, 1] * wy + J[1, 2] * wz
+    jz = J[2, 0] * wx + J[2, 1] * wy + J[2, 2] * wz
+    ex = tx_ - (wy * jz - wz * jy)
+    ey = ty_ - (wz * jx - wx * jz)
+    ez = tz_ - (wx * jy - wy * jx)
+    ax = J_inv[0, 0] * ex + J_inv[0, 1] * ey + J_inv[0, 2] * ez
+    ay = J_inv[1, 0] * ex + J_inv[1, 1] * ey + J_inv[1, 2] * ez
+    az = J_inv[2, 0] * ex + J_inv[2, 1] * ey + J_inv[2, 2] * ez
+    d[3] = ax
+    d[4] = ay
+    d[5] = az
+    # acceleration of O without gravity, body frame: F/m - wd x c - w x (w x c)
+    wcx, wcy, wcz = wy * cz_ - wz * cy_, wz * cx_ - wx * cz_, wx * cy_ - wy * cx_
+    bx_ = fbx / m - (ay * cz_ - az * cy_) - (wy * wcz - wz * wcy)
+    by_ = fby / m - (az * cx_ - ax * cz_) - (wz * wcx - wx * wcz)
+    bz_ = fbz / m - (ax * cy_ - ay * cx_) - (wx * wcy - wy * wcx)
+    d[0] = R[0, 0] * bx_ + R[0, 1] * by_ + R[0, 2] * bz_
+    d[1] = R[1, 0] * bx_ + R[1, 1] * by_ + R[1, 2] * bz_
+    d[2] = R[2, 0] * bx_ + R[2, 1] * by_ + R[2, 2] * bz_ + g
+    # the gravity torque of the CoM offset about O is a conservative field the
+    # controller's model (CoM at O) does not contain: booked with the
+    # environment, like a mass error (power = omega . (c x m g R^T e3))
+    penv += m * g * (wx * (cy_ * R[2, 2] - cz_ * R[2, 1]) + wy * (cz_ * R[2, 0] - cx_ * R[2, 2])
+                     + wz * (cx_ * R[2, 1] - cy_ * R[2, 0]))
+    d[6] = penv
     if write_truth:
         if fn_tot == 0.0:
             for i in range(9):
@@ -124,19 +206,19 @@ def _deriv(t, p, v, R, w, Wr, q, J, J_inv, r_tip, feet, walls, ground, d, truth,
         truth[9] = fn_tot
         truth[10] = penv
         truth[11] = fg_tot
-    d[0] = (R[0, 0] * fbx + R[0, 1] * fby + R[0, 2] * fbz) / m
-    d[1] = (R[1, 0] * fbx + R[1, 1] * fby + R[1, 2] * fbz) / m
-    d[2] = (R[2, 0] * fbx + R[2, 1] * fby + R[2, 2] * fbz) / m + q[Q_G]
-    jx = J[0, 0] * wx + J[0, 1] * wy + J[0, 2] * wz
-    jy = J[1, 0] * wx + J[1, 1] * wy + J[1, 2] * wz
-    jz = J[2, 0] * wx + J[2, 1] * wy + J[2, 2] * wz
-    ex = tx_ - (wy * jz - wz * jy)
-    ey = ty_ - (wz * jx - wx * jz)
-    ez = tz_ - (wx * jy - wy * jx)
-    d[3] = J_inv[0, 0] * ex + J_inv[0, 1] * ey + J_inv[0, 2] * ez
-    d[4] = J_inv[1, 0] * ex + J_inv[1, 1] * ey + J_inv[1, 2] * ez
-    d[5] = J_inv[2, 0] * ex + J_inv[2, 1] * ey + J_inv[2, 2] * ez
-    d[6] = penv
+        truth[T_FAIR] = fax
+        truth[T_FAIR + 1] = fay
+        truth[T_FAIR + 2] = faz
+
+
+@njit
+def _gust(q, a, t):
+    """Gust velocity along NED axis a at time t, m/s: a fixed sum of sines."""
+    s = 0.0
+    for j in range(N_GUST):
+        o = Q_GUST + 3 * (N_GUST * a + j)
+        s += q[o] * math.sin(q[o + 1] * t + q[o + 2])
+    return s
 
 
 @njit
@@ -176,12 +258,17 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
     ws = np.empty((4, 3))
     dd = np.empty((4, D_SIZE))
     thd = np.empty((4, 3))
+    th = np.empty(3)
     for _ in range(n):
         t = ps[X_T]
+        # the thrust a command gives: this rotor's factor, times the battery
+        # (sag is linear in flight time, held over one physics step)
+        kb = max(0.0, 1.0 - q[Q_SAG] * t)
         for i in range(6):
             lam = ps[X_LAM + i]
-            lam_avg[i] = lc[i] + (lam - lc[i]) * kk      # exact mean of the lag over h
-            ps[X_LAM + i] = lc[i] + (lam - lc[i]) * c
+            tgt = lc[i] * q[Q_KROT + i] * kb
+            lam_avg[i] = tgt + (lam - tgt) * kk      # exact mean of the lag over h
+            ps[X_LAM + i] = tgt + (lam - tgt) * c
         for r in range(6):
             s = 0.0
             for j in range(6):
@@ -211,7 +298,6 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
                    dd[st], truth, st == 0, h)
             _dexpinv_into(ths[st], ws[st], thd[st])
         s6 = h / 6.0
-        th = np.empty(3)
         for i in range(3):
             ps[X_P + i] += s6 * (vs[0, i] + 2.0 * vs[1, i] + 2.0 * vs[2, i] + vs[3, i])
             ps[X_V + i] += s6 * (dd[0, D_A + i] + 2.0 * dd[1, D_A + i] + 2.0 * dd[2, D_A + i] + dd[3, D_A + i])
@@ -224,6 +310,9 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
         ps[X_EENV] += s6 * (dd[0, D_PENV] + 2.0 * dd[1, D_PENV] + 2.0 * dd[2, D_PENV] + dd[3, D_PENV])
         ps[X_T] = t + h
     # truth at the end of the period (what a sample at the next tick sees)
+    kb = max(0.0, 1.0 - q[Q_SAG] * ps[X_T])
+    for i in range(6):
+        truth[T_KROT + i] = q[Q_KROT + i] * kb
     for i in range(3):
         for j in range(3):
             Rs[i, j] = ps[X_R + 3 * i + j]
@@ -238,11 +327,36 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
 
 
 @njit
-def kinetic_energy(ps, m, J):
+def kinetic_energy(ps, q, J):
+    """True kinetic energy, J: 1/2 m |v_CoM|^2 + 1/2 w . J_c w, with
+    v_CoM = v_O + R (w x c)."""
     v = ps[X_V:X_V + 3]
     w = ps[X_W:X_W + 3]
+    m = q[Q_MASS]
+    cx, cy, cz = q[Q_COM], q[Q_COM + 1], q[Q_COM + 2]
+    bx, by, bz = w[1] * cz - w[2] * cy, w[2] * cx - w[0] * cz, w[0] * cy - w[1] * cx
+    vc0 = v[0] + ps[X_R + 0] * bx + ps[X_R + 1] * by + ps[X_R + 2] * bz
+    vc1 = v[1] + ps[X_R + 3] * bx + ps[X_R + 4] * by + ps[X_R + 5] * bz
+    vc2 = v[2] + ps[X_R + 6] * bx + ps[X_R + 7] * by + ps[X_R + 8] * bz
     Jw = mv(J, w)
-    return 0.5 * m * (v[0] ** 2 + v[1] ** 2 + v[2] ** 2) + 0.5 * (w[0] * Jw[0] + w[1] * Jw[1] + w[2] * Jw[2])
+    return 0.5 * m * (vc0 ** 2 + vc1 ** 2 + vc2 ** 2) + 0.5 * (w[0] * Jw[0] + w[1] * Jw[1] + w[2] * Jw[2])
+
+
+def gust_table(std_m_s: float, period_s: float, seed: int) -> np.ndarray:
+    """(3 axes x N_GUST) x (amplitude, angular frequency, phase) of the gust
+    sum of sines: periods period / GUST_PERIOD_RATIOS, amplitudes falling as
+    frequency^(-5/6) (a Kolmogorov-like spectrum), seeded phases, scaled so
+    that each axis has standard deviation ``std_m_s``."""
+    rng = np.random.default_rng([int(seed), 13])
+    om = 2.0 * math.pi * np.asarray(GUST_PERIOD_RATIOS) / period_s
+    amp = np.asarray(GUST_PERIOD_RATIOS) ** (-5.0 / 6.0)
+    amp *= std_m_s / math.sqrt(0.5 * float(np.sum(amp ** 2)))
+    tab = np.empty((3, N_GUST, 3))
+    for a in range(3):
+        tab[a, :, 0] = amp
+        tab[a, :, 1] = om
+        tab[a, :, 2] = rng.uniform(0.0, 2.0 * math.pi, N_GUST)
+    return tab.reshape(-1)
 
 
 # ---------------------------------------------------------------------------
@@ -253,10 +367,15 @@ FEET_FRD = np.array([[0.15, 0.15, 0.12], [0.15, -0.15, 0.12], [-0.15, 0.15, 0.12
 
 class Plant:
     """The simulated vehicle.  Built from the *true* vehicle parameters
-    (which a sweep may make differ from the controller's model)."""
+    (which a sweep may make differ from the controller's model): a
+    ``PlantConfig`` with its faults, or a plain ``VehicleConfig`` (no faults)."""
 
     def __init__(self, vehicle, sim, walls: np.ndarray, feet: np.ndarray | None = None):
         from offboard.airframe import allocation_matrix
+        from offboard.config import PlantConfig, build, to_dict
+        if not isinstance(vehicle, PlantConfig):
+            vehicle = build(PlantConfig, to_dict(vehicle))
+        self.vehicle = vehicle
         self.mass = float(vehicle.mass_kg)
         self.J = np.diag(np.asarray(vehicle.inertia_kg_m2, float))
         self.J_inv = np.linalg.inv(self.J)
@@ -274,16 +393,40 @@ class Plant:
         self.q[Q_GC] = sim.ground_damping_Ns_m
         self.q[Q_GMU] = sim.ground_friction
         self.q[Q_JMIN_INV] = 1.0 / float(np.min(np.linalg.eigvalsh(self.J)))
+        self.q[Q_COM:Q_COM + 3] = vehicle.com_offset_m
+        k = np.asarray(vehicle.rotor_thrust_factors, float).copy()
+        if vehicle.weak_rotor:
+            k[vehicle.weak_rotor - 1] *= vehicle.weak_rotor_factor
+        self.q[Q_KROT:Q_KROT + 6] = k
+        self.q[Q_SAG] = vehicle.battery_sag_per_min / 60.0
+        self.q[Q_WIND:Q_WIND + 3] = vehicle.wind_m_s
+        self.q[Q_CD] = vehicle.drag_coefficient_N_s2_m2
+        if vehicle.gust_std_m_s > 0.0:
+            self.q[Q_GUST_ON] = 1.0
+            self.q[Q_GUST:] = gust_table(vehicle.gust_std_m_s, vehicle.gust_period_s, vehicle.gust_seed)
         self.h = 1.0 / float(sim.physics_rate_hz)
         self.curve_k = float(vehicle.thrust_curve_k)
         self.ps = np.zeros(X_SIZE)
         self.truth = np.zeros(T_SIZE)
         self.reset(np.zeros(3), np.eye(3))
 
+    def hover_wrench(self, R=None) -> np.ndarray:
+        """The rotor wrench about O (tau, f; FRD) that holds the true vehicle
+        still at attitude R (default: its current one), in still air."""
+        R = self.R if R is None else np.asarray(R, float)
+        f = -self.mass * self.q[Q_G] * R[2, :]          # -m g R^T e3
+        c = self.q[Q_COM:Q_COM + 3]
+        return np.r_[np.cross(c, f), f]                   # zero torque about the CoM
+
+    def thrust_factors(self, t: float | None = None) -> np.ndarray:
+        """Thrust per command of each rotor relative to the thrust curve, now."""
+        t = self.t if t is None else t
+        return self.q[Q_KROT:Q_KROT + 6] * max(0.0, 1.0 - self.q[Q_SAG] * t)
+
     def hover_thrust(self) -> np.ndarray:
-        W = np.zeros(6)
-        W[5] = -self.mass * self.q[Q_G]
-        return np.linalg.solve(self.M, W)
+        """Rotor thrust COMMANDS (N, on the thrust curve) that hold the vehicle
+        still at its current attitude: the faults included."""
+        return np.linalg.solve(self.M, self.hover_wrench()) / self.thrust_factors()
 
     def reset(self, pos, R, vel=None, omega=None, rotors_spinning: bool = True) -> None:
         self.ps[:] = 0.0
@@ -291,7 +434,7 @@ class Plant:
         self.ps[X_V:X_V + 3] = 0.0 if vel is None else vel
         self.ps[X_R:X_R + 9] = np.asarray(R, float).reshape(9)
         self.ps[X_W:X_W + 3] = 0.0 if omega is None else omega
-        self.ps[X_LAM:X_LAM + 6] = self.hover_thrust() if rotors_spinning else 0.0
+        self.ps[X_LAM:X_LAM + 6] = np.linalg.solve(self.M, self.hover_wrench()) if rotors_spinning else 0.0
         self.truth[:] = 0.0
 
     def advance(self, lam_cmd: np.ndarray, dt: float) -> None:
@@ -336,7 +479,7 @@ class Plant:
         return float(self.ps[X_EENV])
 
     def kinetic_energy(self) -> float:
-        return float(kinetic_energy(self.ps, self.mass, self.J))
+        return float(kinetic_energy(self.ps, self.q, self.J))
 
     @property
     def on_ground(self) -> bool:
