@@ -130,7 +130,7 @@ def test_gusts_have_the_configured_spread_and_are_fixed_by_their_seed():
 
 def test_rotor_time_constant_error_reaches_the_plant_from_the_scenario():
     from offboard.mission import load_scenario
-    from offboard.sim import make_plant
+    from sitl.world import make_plant
     sc = load_scenario("paper-sim", ["scenario.plant.motor_time_constant_s=0.045",
                                      "scenario.plant.weak_rotor=2", "scenario.plant.weak_rotor_factor=0.8"])
     pl = make_plant(Config(), sc)
