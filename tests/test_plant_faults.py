@@ -151,3 +151,28 @@ def test_bad_plant_fault_keys_get_one_line_naming_the_key(assignment, key):
         load_scenario("paper-sim", [assignment])
     msg = str(e.value)
     assert msg.startswith(key) and "\n" not in msg
+
+
+def test_rotor_fault_work_is_booked_with_the_environment():
+    """What a weak rotor fails to deliver is outside the controller's model:
+    its power M (lam - lam / k) . T is part of the environment's power, and
+    its integral is E_fault."""
+    from sitl.physics.vehicle import T_PENV, T_PFAULT, X_EFAULT
+    pl = aloft(plant(weak_rotor=4, weak_rotor_factor=0.5), vel=np.array([0.0, 0.0, -1.0]))
+    cmd = pl.hover_thrust() * 1.2            # climbing, speeding up
+    lam = pl.rotor_thrust
+    f_prev, e = None, 0.0
+    for _ in range(200):
+        pl.advance(cmd, 0.005)
+        T = np.r_[pl.omega, pl.R.T @ pl.vel]
+        k = pl.thrust_factors()
+        expected = (pl.M @ (lam - lam / k)) @ T
+        assert pl.truth[T_PFAULT] == pytest.approx(expected, rel=1e-9, abs=1e-12)
+        if f_prev is not None:
+            e += 0.5 * 0.005 * (f_prev + pl.truth[T_PFAULT])
+        f_prev = pl.truth[T_PFAULT]
+    # the weak rotor's missing thrust points down while the vehicle climbs:
+    # the fault takes energy out
+    assert pl.truth[T_PFAULT] < -0.5
+    assert abs(pl.ps[X_EFAULT] - e) < 0.02 * abs(e)
+    assert pl.truth[T_PENV] == pytest.approx(pl.truth[T_PFAULT], rel=1e-9)   # no contact, no air

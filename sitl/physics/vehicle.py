@@ -6,7 +6,7 @@ a torque-free body are conserved to ~1e-12 per step).
 State layout ``ps`` (inertial NED, body FRD):
   p (3), v (3, NED), R (9, body->NED, row-major), omega (3, FRD),
   lam (6, rotor thrusts N), E_env (J, energy the environment delivered),
-  t (s).
+  t (s), E_fault (J, the part of E_env that the rotor faults delivered).
 
 ``p``, ``v`` are those of the geometric centre O: the origin of the body
 frame, of the rotor geometry (allocation matrix M) and of the tracked frame
@@ -45,7 +45,8 @@ X_W = 15
 X_LAM = 18
 X_EENV = 24
 X_T = 25
-X_SIZE = 26
+X_EFAULT = 26   # J, work of the rotor faults (thrust beyond/below what the thrust curve gives), part of E_env
+X_SIZE = 27
 
 # plant parameter vector: scalars, then the faults of a real airframe
 Q_MASS = 0
@@ -75,7 +76,8 @@ T_PENV = 10   # power the environment delivers to the vehicle, W
 T_FGND = 11   # total ground normal force, N
 T_FAIR = 12   # 3 air drag force on the body, NED, N (wind, gusts, and the vehicle's own motion)
 T_KROT = 15   # 6 thrust factor of each rotor now (spread x weak rotor x battery sag)
-T_SIZE = 21
+T_PFAULT = 21  # power of the rotor faults, W (included in T_PENV)
+T_SIZE = 22
 
 
 # Scratch layout for one derivative evaluation (no allocation in the loop:
@@ -83,12 +85,14 @@ T_SIZE = 21
 D_A = 0       # 3 linear acceleration, NED
 D_WD = 3      # 3 angular acceleration, FRD
 D_PENV = 6    # environment power, W
-D_SIZE = 7
+D_PFAULT = 7  # of which the rotor faults', W
+D_SIZE = 8
 
 
 @njit
 def _deriv(t, p, v, R, w, Wr, q, J, J_inv, r_tip, feet, walls, ground, d, truth, write_truth, h):
-    """Accelerations and environment power for one state (writes d)."""
+    """Accelerations and environment power for one state (writes d).
+    Wr: the rotor wrench about O (6), then the rotor faults' share of it (6)."""
     m = q[Q_MASS]
     fbx, fby, fbz = Wr[3], Wr[4], Wr[5]
     tx_, ty_, tz_ = Wr[0], Wr[1], Wr[2]
@@ -198,7 +202,16 @@ def _deriv(t, p, v, R, w, Wr, q, J, J_inv, r_tip, feet, walls, ground, d, truth,
     # environment, like a mass error (power = omega . (c x m g R^T e3))
     penv += m * g * (wx * (cy_ * R[2, 2] - cz_ * R[2, 1]) + wy * (cz_ * R[2, 0] - cx_ * R[2, 2])
                      + wz * (cx_ * R[2, 1] - cy_ * R[2, 0]))
+    # the rotor faults' work: what the rotors deliver beyond (or short of) the
+    # thrust curve is outside the controller's model, booked with the
+    # environment like a mass error (the controller can only learn it)
+    vbx = R[0, 0] * v[0] + R[1, 0] * v[1] + R[2, 0] * v[2]
+    vby = R[0, 1] * v[0] + R[1, 1] * v[1] + R[2, 1] * v[2]
+    vbz = R[0, 2] * v[0] + R[1, 2] * v[1] + R[2, 2] * v[2]
+    pf = Wr[6] * wx + Wr[7] * wy + Wr[8] * wz + Wr[9] * vbx + Wr[10] * vby + Wr[11] * vbz
+    penv += pf
     d[6] = penv
+    d[7] = pf
     if write_truth:
         if fn_tot == 0.0:
             for i in range(9):
@@ -209,6 +222,7 @@ def _deriv(t, p, v, R, w, Wr, q, J, J_inv, r_tip, feet, walls, ground, d, truth,
         truth[T_FAIR] = fax
         truth[T_FAIR + 1] = fay
         truth[T_FAIR + 2] = faz
+        truth[T_PFAULT] = pf
 
 
 @njit
@@ -219,6 +233,19 @@ def _gust(q, a, t):
         o = Q_GUST + 3 * (N_GUST * a + j)
         s += q[o] * math.sin(q[o + 1] * t + q[o + 2])
     return s
+
+
+@njit
+def _rotor_wrench(M, lam, dlam, Wr):
+    """Wr[0:6] = M lam, Wr[6:12] = M dlam."""
+    for r in range(6):
+        s = 0.0
+        sf = 0.0
+        for j in range(6):
+            s += M[r, j] * lam[j]
+            sf += M[r, j] * dlam[j]
+        Wr[r] = s
+        Wr[6 + r] = sf
 
 
 @njit
@@ -250,8 +277,9 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
     ground[13] = 1e300
     R0 = np.empty((3, 3))
     Rs = np.empty((3, 3))
-    Wr = np.empty(6)
+    Wr = np.empty(12)         # rotor wrench, then the faults' share of it
     lam_avg = np.empty(6)
+    dlam = np.empty(6)
     ps_ = np.empty((4, 3))    # stage positions
     vs = np.empty((4, 3))
     ths = np.empty((4, 3))
@@ -266,14 +294,13 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
         kb = max(0.0, 1.0 - q[Q_SAG] * t)
         for i in range(6):
             lam = ps[X_LAM + i]
-            tgt = lc[i] * q[Q_KROT + i] * kb
+            kf = q[Q_KROT + i] * kb
+            tgt = lc[i] * kf
             lam_avg[i] = tgt + (lam - tgt) * kk      # exact mean of the lag over h
             ps[X_LAM + i] = tgt + (lam - tgt) * c
-        for r in range(6):
-            s = 0.0
-            for j in range(6):
-                s += M[r, j] * lam_avg[j]
-            Wr[r] = s
+            # the faults' share: thrust minus what the thrust curve would give
+            dlam[i] = lam_avg[i] - lam_avg[i] / max(kf, 0.05)
+        _rotor_wrench(M, lam_avg, dlam, Wr)
         for i in range(3):
             for j in range(3):
                 R0[i, j] = ps[X_R + 3 * i + j]
@@ -308,6 +335,7 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
             for j in range(3):
                 ps[X_R + 3 * i + j] = Rs[i, j]
         ps[X_EENV] += s6 * (dd[0, D_PENV] + 2.0 * dd[1, D_PENV] + 2.0 * dd[2, D_PENV] + dd[3, D_PENV])
+        ps[X_EFAULT] += s6 * (dd[0, D_PFAULT] + 2.0 * dd[1, D_PFAULT] + 2.0 * dd[2, D_PFAULT] + dd[3, D_PFAULT])
         ps[X_T] = t + h
     # truth at the end of the period (what a sample at the next tick sees)
     kb = max(0.0, 1.0 - q[Q_SAG] * ps[X_T])
@@ -317,11 +345,9 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
         for j in range(3):
             Rs[i, j] = ps[X_R + 3 * i + j]
     lam_now = ps[X_LAM:X_LAM + 6].copy()
-    for r in range(6):
-        s = 0.0
-        for j in range(6):
-            s += M[r, j] * lam_now[j]
-        Wr[r] = s
+    for i in range(6):
+        dlam[i] = lam_now[i] - lam_now[i] / max(q[Q_KROT + i] * kb, 0.05)
+    _rotor_wrench(M, lam_now, dlam, Wr)
     _deriv(ps[X_T], ps[X_P:X_P + 3], ps[X_V:X_V + 3], Rs, ps[X_W:X_W + 3], Wr, q, J, J_inv,
            r_tip, feet, walls, ground, dd[0], truth, True, h)
 
@@ -477,6 +503,11 @@ class Plant:
     @property
     def env_energy(self) -> float:
         return float(self.ps[X_EENV])
+
+    @property
+    def fault_energy(self) -> float:
+        """Work of the rotor faults so far (J, included in env_energy)."""
+        return float(self.ps[X_EFAULT])
 
     def kinetic_energy(self) -> float:
         return float(kinetic_energy(self.ps, self.q, self.J))
