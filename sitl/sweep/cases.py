@@ -119,7 +119,22 @@ def environment_overrides(values: dict, sc: Scenario, model_vehicle) -> list[str
     if ie:
         out.append(_set("scenario.plant.inertia_kg_m2", _vec(np.asarray(model_vehicle.inertia_kg_m2) * (1.0 + float(ie)))))
 
+    com = [values.get(f"com_offset_{a}_m") for a in "xyz"]
+    if any(c is not None for c in com):
+        out.append(_set("scenario.plant.com_offset_m", _vec([c or 0.0 for c in com])))
+    kr = [values.get(f"rotor_{i}_thrust_factor") for i in range(1, 7)]
+    if any(k is not None for k in kr):
+        out.append(_set("scenario.plant.rotor_thrust_factors", _vec([1.0 if k is None else k for k in kr])))
+    wn, we = values.get("wind_north_m_s"), values.get("wind_east_m_s")
+    if wn is not None or we is not None:
+        out.append(_set("scenario.plant.wind_m_s", _vec([wn or 0.0, we or 0.0, 0.0])))
+
     ns, lat = values.get("sensor_noise_scale"), values.get("sensor_latency_s")
+    known = values.get("sensor_latency_known_s")
+    if known is not None:
+        if lat is not None:
+            raise ConfigError("sweep: sensor_latency_s and sensor_latency_known_s exclude each other")
+        lat = known
     if ns or lat:
         from offboard.config import SensorConfig
         d0 = SensorConfig()
@@ -128,6 +143,11 @@ def environment_overrides(values: dict, sc: Scenario, model_vehicle) -> list[str
         for k in ("pos_noise_m", "vel_noise_m_s", "att_noise_rad", "gyro_noise_rad_s"):
             out.append(_set(f"sensor.{k}", round_value(getattr(d0, k) * s) + 0.0))
         out.append(_set("sensor.latency_s", float(lat or 0.0)))
+        if known:
+            # what the sensor model really delays by: whole control periods
+            from offboard.mission import effective_config
+            rate = effective_config(load_config(), sc).controller.rate_hz
+            out.append(_set("controller.state_latency_s", round_value(round(float(known) * rate) / rate) + 0.0))
 
     for k, v in values.items():
         if "." in k and v is not None:
@@ -149,6 +169,7 @@ class Case:
     values: dict
     overrides: list            # --set style, config keys and scenario.* keys
     scenario: Scenario = field(repr=False, default=None)   # built and validated by the client
+    max_tracking_rms_N: float | None = None                # the spec's tracking bound (None: not judged)
 
 
 def environments(spec: Spec) -> list[tuple[dict, int]]:
@@ -198,7 +219,7 @@ def make_cases(spec: Spec) -> list[Case]:
                                      description=f"sweep {spec.name} case {cid}: env {e}, {g}")
             if e == 0:
                 effective_config(cfg0, sc)   # a bad key or value fails here, before any work is sent
-            cases.append(Case(cid, e, g, seed, vals, common + GROUPS[g], sc))
+            cases.append(Case(cid, e, g, seed, vals, common + GROUPS[g], sc, spec.max_tracking_rms_N))
     return cases
 
 

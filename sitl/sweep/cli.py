@@ -19,6 +19,8 @@ def add_arguments(p) -> None:
     p.add_argument("spec", metavar="SPEC", help=f"sweep spec TOML file or built-in name ({', '.join(builtin_specs())})")
     p.add_argument("--samples", type=int, metavar="N", help="random environments (overrides the spec)")
     p.add_argument("--seed", type=int, metavar="N", help="sampling seed (overrides the spec)")
+    p.add_argument("--holdout", action="store_true",
+                   help="sample the spec's holdout_seed: environments no tuning has seen (the verdict to report)")
     p.add_argument("--group", action="append", choices=list(GROUPS), metavar="GROUP",
                    help=f"fly only these groups ({', '.join(GROUPS)}); repeatable")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -45,7 +47,7 @@ def save_failures(res: SweepResult, out_dir, max_saved: int) -> dict:
 def sweep_main(args) -> int:
     from sitl.sweep.report import format_table, plot_verdicts
     spec = load_spec(args.spec, samples=args.samples, seed=args.seed, extra_sets=args.set or (),
-                     groups=args.group or None)
+                     groups=args.group or None, holdout=args.holdout)
     res = run_sweep(spec, workers=args.workers, dask=args.dask, progress=not args.no_progress)
     saved = save_failures(res, args.out, args.max_saved)
     print(format_table(res))

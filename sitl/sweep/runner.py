@@ -43,7 +43,12 @@ def evaluate(sc: Scenario) -> dict:
 
 def run_case(case: Case) -> tuple[int, dict]:
     try:
-        return case.id, evaluate(case.scenario)
+        v = evaluate(case.scenario)
+        if case.max_tracking_rms_N is not None:
+            rms = v.get("tracking_rms_error_N")
+            v["tracks"] = bool(rms is not None and rms <= case.max_tracking_rms_N)
+            v["ok"] = bool(v["ok"] and v["tracks"])
+        return case.id, v
     except Exception as e:  # noqa: BLE001 - one bad run is a finding, not the end of the sweep
         return case.id, {"ok": False, "passive": False, "stable": False, "tank_ok": False,
                          "error": f"{type(e).__name__}: {e}"}

@@ -52,6 +52,18 @@ PARAMS = {
     "inertia_error": ParamDoc("1", "true inertia = model inertia * (1 + this)", 0.0),
     "sensor_noise_scale": ParamDoc("1", "fused-state noise std = the sensor.* defaults * this", 0.0),
     "sensor_latency_s": ParamDoc("s", "age of the state the controller reads", 0.0),
+    "sensor_latency_known_s": ParamDoc("s", "the same, measured by the stack and predicted away "
+                                       "(controller.state_latency_s = the age the sensor really gives: whole "
+                                       "control periods)", 0.0),
+    # faults of the true vehicle (scenario.plant.*, see offboard.config.PlantConfig); the
+    # scalar ones (weak_rotor, weak_rotor_factor, battery_sag_per_min, motor_time_constant_s,
+    # gust_std_m_s, ...) are swept as raw "scenario.plant.KEY" parameters
+    **{f"com_offset_{a}_m": ParamDoc("m", f"centre-of-mass offset from the geometric centre along FRD {a}", 0.0)
+       for a in "xyz"},
+    **{f"rotor_{i}_thrust_factor": ParamDoc("1", f"thrust per command of rotor {i} relative to the thrust curve", 1.0)
+       for i in range(1, 7)},
+    "wind_north_m_s": ParamDoc("m/s", "steady wind towards north (NED x); needs scenario.plant.drag_coefficient_N_s2_m2", 0.0),
+    "wind_east_m_s": ParamDoc("m/s", "steady wind towards east (NED y)", 0.0),
 }
 
 
@@ -104,9 +116,12 @@ class Spec:
     plot_pairs: tuple = (("wall_stiffness_N_m", "wall_damping_Ns_m"),)
     description: str = ""
     source: str = ""
+    holdout_seed: int | None = None       # environments never used for tuning (hexa sweep SPEC --holdout)
+    max_tracking_rms_N: float | None = None  # a run also fails if a tracking phase's RMS force error exceeds this
 
 
-_SPEC_KEYS = {"name", "description", "scenario", "mode", "samples", "seed", "groups", "set", "params", "plot"}
+_SPEC_KEYS = {"name", "description", "scenario", "mode", "samples", "seed", "groups", "set", "params", "plot",
+              "holdout_seed", "max_tracking_rms_N"}
 
 
 def builtin_specs() -> list[str]:
@@ -117,8 +132,9 @@ def builtin_specs() -> list[str]:
 
 
 def load_spec(name_or_path: str, *, samples: int | None = None, seed: int | None = None,
-              extra_sets=(), groups=None) -> Spec:
-    """Read and validate a sweep spec (a TOML path or a built-in name)."""
+              extra_sets=(), groups=None, holdout: bool = False) -> Spec:
+    """Read and validate a sweep spec (a TOML path or a built-in name).
+    ``holdout``: sample the spec's ``holdout_seed`` instead of its (tuning) ``seed``."""
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists():
         data, base = read_toml(p), p.resolve().parent
@@ -149,6 +165,16 @@ def load_spec(name_or_path: str, *, samples: int | None = None, seed: int | None
     sd = data.get("seed", 0) if seed is None else seed
     if not isinstance(sd, int) or sd < 0:
         raise ConfigError(f"sweep.seed = {sd!r}: must be an integer >= 0")
+    ho = data.get("holdout_seed")
+    if ho is not None and (not isinstance(ho, int) or ho < 0 or ho == data.get("seed", 0)):
+        raise ConfigError(f"sweep.holdout_seed = {ho!r}: must be an integer >= 0, other than the tuning seed")
+    if holdout:
+        if ho is None:
+            raise ConfigError(f"sweep {name_or_path}: --holdout needs a holdout_seed in the spec")
+        sd = ho
+    trk = data.get("max_tracking_rms_N")
+    if trk is not None and (not isinstance(trk, (int, float)) or isinstance(trk, bool) or trk <= 0):
+        raise ConfigError(f"sweep.max_tracking_rms_N = {trk!r}: must be a number > 0 (N)")
     gs = tuple(data.get("groups", list(GROUPS)) if groups is None else groups)
     for g in gs:
         if g not in GROUPS:
@@ -168,7 +194,8 @@ def load_spec(name_or_path: str, *, samples: int | None = None, seed: int | None
             raise ConfigError(f"sweep.plot.pairs: {list(pr)!r} is not a pair of parameter names")
     return Spec(name=str(data.get("name", p.stem if base else name_or_path)), scenario=scen, mode=mode,
                 samples=n, seed=sd, groups=gs, sets=tuple(sets) + tuple(extra_sets), params=tuple(params),
-                plot_pairs=pairs, description=str(data.get("description", "")), source=source)
+                plot_pairs=pairs, description=str(data.get("description", "")), source=source,
+                holdout_seed=ho, max_tracking_rms_N=None if trk is None else float(trk))
 
 
 def _param(name: str, pd, mode: str) -> Param:

@@ -137,7 +137,9 @@ def judge(res: SimResult) -> dict:
     pos = tr[:, TR_POS:TR_POS + 3]
     fn = np.nan_to_num(tr[:, TR_FN], nan=np.inf)
     box_dev = float(np.nanmax(np.abs(pos - p0))) if finite else math.inf
-    min_clear = float(-np.nanmax(pos[:, 2])) if finite else -math.inf
+    # a scenario that starts on its feet is judged from the lift-off on
+    air = np.flatnonzero(-pos[:, 2] >= GROUND_CLEARANCE_M) if finite and sc.initial.on_ground else np.array([0])
+    min_clear = float(-np.nanmax(pos[air[0]:, 2])) if finite and air.size else -math.inf
     down = _quat_down_z(tr[:, TR_QUAT:TR_QUAT + 4]) if finite else np.array([-1.0])
     f_peak = float(np.max(fn))
     f_late = float(np.max(fn[t >= t[-1] - SAT_WINDOW_S]))
@@ -173,6 +175,9 @@ def judge(res: SimResult) -> dict:
     else:
         tank_ok = True
 
+    # the worst tracking phase's RMS force error (the summary's, after each phase's first second)
+    trk = [p["force_rms_error_N"] for p in res.summary["phases"]
+           if p.get("force_rms_error_N") is not None]
     f_cmd = np.where(ref[:, R_TRACK] > 0.5, ref[:, R_FCMD], 0.0)
     err = tr[fin, TR_FN] - f_cmd[fin]
     return {
@@ -195,6 +200,7 @@ def judge(res: SimResult) -> dict:
         "tank_final_J": float(E[-1]),
         "final_force_error_N": float(np.mean(err)) if finite else math.nan,
         "final_force_rms_error_N": float(np.sqrt(np.mean(err * err))) if finite else math.nan,
+        "tracking_rms_error_N": (max(float(x) for x in trk) if trk and finite else None),
         "final_force_cmd_N": float(np.mean(f_cmd[fin])),
         "peak_force_N": f_peak if math.isfinite(f_peak) else math.inf,
         "late_peak_force_N": f_late if math.isfinite(f_late) else math.inf,
@@ -215,4 +221,7 @@ def failed_checks(v: dict) -> list[str]:
         out.append("unstable: " + ", ".join(k for k, ok in v["checks"].items() if not ok))
     if not v["tank_ok"]:
         out.append(f"tank left [E-, E+] (min {v['tank_min_J']:.3g} J, max {v['tank_max_J']:.3g} J)")
+    if v.get("tracks") is False:
+        rms = v.get("tracking_rms_error_N")
+        out.append("tracking RMS error " + ("n/a" if rms is None else f"{rms:.3g} N") + " above the spec's bound")
     return out
