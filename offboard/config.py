@@ -64,6 +64,12 @@ def both(*checks):
     return chk
 
 
+def zenoh_endpoints(v):
+    from .argtypes import ENDPOINT_FORM
+    bad = [e for e in v if not isinstance(e, str) or not ENDPOINT_FORM.match(e)]
+    return f"{bad[0]!r} is not a zenoh endpoint <protocol>/<address> (e.g. tcp/127.0.0.1:7447)" if bad else None
+
+
 def one_of(*choices):
     def chk(v):
         return None if v in choices else f"must be one of {', '.join(map(repr, choices))}"
@@ -208,8 +214,8 @@ class TelemetryConfig:
     enabled: bool = _f(True, "", "publish telemetry over zenoh")
     vehicle_id: str = _f("hexa1", "", "key prefix hexa/<vehicle_id>/...")
     mode: str = _f("peer", "", "zenoh mode", one_of("peer", "client"))
-    listen: list = _fl(["tcp/127.0.0.1:7447"], "", "zenoh listen endpoints")
-    connect: list = _fl([], "", "zenoh endpoints to connect to (a router in client mode)")
+    listen: list = _fl(["tcp/127.0.0.1:7447"], "", "zenoh listen endpoints", zenoh_endpoints)
+    connect: list = _fl([], "", "zenoh endpoints to connect to (a router in client mode)", zenoh_endpoints)
     multicast_scouting: bool = _f(False, "", "zenoh multicast scouting")
     max_rate_hz: float = _f(50.0, "Hz", "per-topic publish rate limit", positive)
 
@@ -223,6 +229,15 @@ class LinkConfig:
 
 
 @dataclass(frozen=True)
+class SafetyConfig:
+    """When the flight stack declares a loss of control (offboard/safety.py)."""
+    max_tilt_deg: float = _f(75.0, "deg", "body down axis vs gravity beyond which control is lost",
+                             lambda v: None if 10.0 <= v <= 180.0 else "must be in [10, 180]")
+    max_all_saturated_s: float = _f(1.0, "s", "all six rotors at a thrust limit for longer than this: control is lost", positive)
+    geofence_m: float = _f(3.0, "m", "distance outside the box of the scenario's command and initial positions that means lost", positive)
+
+
+@dataclass(frozen=True)
 class Config:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
@@ -233,6 +248,7 @@ class Config:
     link: LinkConfig = field(default_factory=LinkConfig)
     log: LogConfig = field(default_factory=LogConfig)
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
 
 # ---------------------------------------------------------------------------
@@ -380,6 +396,10 @@ def read_toml(path: str | Path) -> dict:
         raise ConfigError(f"{p}: no such file") from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError(f"{p}: not valid TOML ({e})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not a text file (expected TOML)") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: is a folder, expected a TOML file") from None
     except OSError as e:
         raise ConfigError(f"{p}: cannot read ({e.strerror})") from None
 
