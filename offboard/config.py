@@ -147,6 +147,10 @@ class ControllerConfig:
     damping_rotational_Nms_rad: list = _fl([0.5, 0.5, 0.5], "N m s/rad", "K_d angular part, body frame", both(length(3), all_positive))
     observer_gain_1_s: list = _fl([30.0] * 6, "1/s", "K_o per wrench component (tau, f); time constant 1/K_o", both(length(6), all_positive))
     state_latency_s: float = _f(0.0, "s", "known age of the fused state; the controller predicts it forward by this much", lambda v: None if 0 <= v <= 0.1 else "must be in [0, 0.1]")
+    model_learning_time_constant_s: float = _f(1.0, "s", "in phases marked tare = true (tool free) the model error the estimate shows (mass, CoM offset, rotor spread, battery sag, steady wind) is learnt with this time constant into the observer's model and the gravity compensation (through the tank port), frozen elsewhere; 0: off", non_negative)
+    model_learning_max_force_N: float = _f(4.0, "N", "bound of the learnt force (~25 % of the weight); a larger residual is a contact, not a model error: learning pauses", positive)
+    model_learning_max_torque_Nm: float = _f(0.6, "N m", "bound of the learnt torque (a 2 cm CoM offset is ~0.3 N m)", positive)
+    thrust_scale_time_constant_s: float = _f(2.0, "s", "while tracking a contact (after a free-flight learning), each rotor's thrust scale (battery sag, spread) is learnt with this time constant from the estimated moment about the tool tip (a point contact exerts none) and divided out of its command; 0: off", non_negative)
     allocation_weights: list = _fl([10.0, 10.0, 10.0, 1.0, 1.0, 3.0], "1", "priority when rotors saturate: tau_x,y,z, f_x,y,z (FRD)", both(length(6), all_positive))
 
 

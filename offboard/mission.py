@@ -53,7 +53,7 @@ class Phase:
     force_freq_hz: float = _f(0.0, "Hz", "sinusoid frequency", non_negative)
     force_steps_N: list = _fl([], "N", "piecewise-constant force: [[t_rel_s, force_N], ...] (overrides force_N)")
     direction: list = _fl([1.0, 0.0, 0.0], "1", "pushing direction into the surface, NED", unit3)
-    tare: bool = _f(False, "", "the tool is free in this phase: zero the force estimate (learn its bias) while at rest")
+    tare: bool = _f(False, "", "the tool touches nothing in this phase: the controller learns the model error (mass, CoM, rotors, steady wind) and zeroes the force estimate's bias while at rest")
 
 
 @dataclass(frozen=True)

@@ -53,7 +53,11 @@ S_TPREV = 75      # 6  previous body twist (omega, v)
 S_DRIFT = 81      # 6  pose-minus-twist displacement not yet booked
 S_BIAS = 87       # 3  tared estimate bias, body-frame force, N
 S_FESTPREV = 90   # previous normal force estimate, N
-S_SIZE = 91
+S_LEARN = 91      # 6  learnt model-error wrench on the UAV: torque (FRD, N m), force (NED, N)
+S_DSCALE = 97     # 6 learnt thrust scale of each rotor minus 1 (in contact, from the moment about the tool tip)
+S_SATPREV = 103   # 1: the last allocation saturated or the tracking wrench was scaled down
+S_LEARNT_S = 104  # s of free-flight model-error learning so far
+S_SIZE = 105
 
 # ---- reference vector layout ----------------------------------------------
 R_PC = 0          # 3  desired command frame position (NED), m
@@ -124,7 +128,11 @@ P_BOOK_TC = 26    # time constant pulling the port's twist-based booking to the 
 P_TARE_TC = 27    # time constant of the free-flight estimate tare, s
 P_PUSH_V = 28     # speed along the pushing direction that means 'no contact', m/s
 P_DROP = 29       # estimate drop rate that means 'contact lost', N/s
-P_SIZE = 30
+P_LEARN_TC = 30   # time constant of the free-flight model-error learning, s (0: off)
+P_LEARN_F = 31    # bound of the learnt force, N (a larger residual is a contact: learning pauses)
+P_LEARN_T = 32    # bound of the learnt torque, N m
+P_SCALE_TC = 33   # time constant of the in-contact thrust-scale learning, s (0: off)
+P_SIZE = 34
 
 
 @njit
@@ -191,7 +199,11 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
     gB = mtv(R, np.array([0.0, 0.0, sp[P_G]]))
     Wg = np.zeros(6)
     Wg[3:] = m * gB
-    dg = momentum_drift(J, m, T) + Wg
+    # the learnt model error, a wrench on the UAV the model lacks (body frame)
+    Wl = np.empty(6)
+    Wl[:3] = cs[S_LEARN:S_LEARN + 3]
+    Wl[3:] = mtv(R, cs[S_LEARN + 3:S_LEARN + 6])
+    dg = momentum_drift(J, m, T) + Wg + Wl
 
     E = cs[S_ET]
     alpha = cs[S_ALPHA]
@@ -278,6 +290,28 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
     W_hat = np.empty(6)
     for i in range(6):
         W_hat[i] = Ko[i] * (P_hat[i] - P[i])
+
+    # -- model-error learning (tool free) -------------------------------------
+    # What the estimate shows in free flight is the model's error (mass,
+    # CoM, rotor spread, battery, steady wind): learnt into the observer's
+    # model and the compensation, frozen whenever the tool may touch.
+    if sp[P_LEARN_TC] > 0.0 and ref[R_TARE] > 0.5:
+        rf = W_hat[3] * W_hat[3] + W_hat[4] * W_hat[4] + W_hat[5] * W_hat[5]
+        if rf < sp[P_LEARN_F] * sp[P_LEARN_F]:
+            kl = min(1.0, Ts / sp[P_LEARN_TC])
+            cs[S_LEARNT_S] += Ts
+            fI = mv(R, W_hat[3:6])
+            for i in range(3):
+                lim_t = sp[P_LEARN_T]
+                cs[S_LEARN + i] = min(lim_t, max(-lim_t, cs[S_LEARN + i] - kl * W_hat[i]))
+            nf = 0.0
+            for i in range(3):
+                cs[S_LEARN + 3 + i] -= kl * fI[i]
+                nf += cs[S_LEARN + 3 + i] ** 2
+            nf = np.sqrt(nf)
+            if nf > sp[P_LEARN_F]:
+                for i in range(3):
+                    cs[S_LEARN + 3 + i] *= sp[P_LEARN_F] / nf
 
     # -- command frame: a move is paid by the tank (or held) ----------------
     pE = p + mv(R, r_tip)
@@ -383,6 +417,32 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
         cs[S_CONTACT] = 1.0
     if track and cs[S_CONTACT] < 0.5:
         track = False
+    # -- rotor thrust scales in contact (battery sag, rotor spread) ------------
+    # A point contact at the tool tip exerts no moment about the tip: the
+    # three components of the estimate's moment about the tip are the model's
+    # error even in contact.  The frozen free-flight learning leaves the change
+    # since the tool touched: the battery sagging, and the rotor spread now
+    # that pushing moved the thrusts away from hover -- seen on the large lever
+    # of the weight about the tip.  Normalised gradient on the six rotor
+    # scales (the moment is linear in them: A = d(moment)/d(scale)); only
+    # after a free-flight learning (its reference) and with the rotors in range.
+    if track and sp[P_SCALE_TC] > 0.0 and cs[S_SATPREV] < 0.5 and cs[S_LEARNT_S] >= 3.0 * sp[P_LEARN_TC]:
+        me = -(W_hat[:3] - cross(r_tip, W_hat[3:]))
+        lam_d = cs[S_LAMDEL:S_LAMDEL + 6]
+        A = np.empty((3, 6))
+        nA = 0.0
+        for j in range(6):
+            col = M[:, j] * lam_d[j]
+            mt = col[:3] - cross(r_tip, col[3:])
+            for i in range(3):
+                A[i, j] = mt[i]
+                nA += mt[i] * mt[i]
+        if nA > 1e-6:
+            ks = min(1.0, Ts / sp[P_SCALE_TC])
+            for j in range(6):
+                # step normalised per rotor: ||A||^2 / 6
+                g = (A[0, j] * me[0] + A[1, j] * me[1] + A[2, j] * me[2]) / nA * 6.0
+                cs[S_DSCALE + j] = min(0.25, max(-0.25, cs[S_DSCALE + j] + ks * g * (1.0 + cs[S_DSCALE + j])))
     if track:
         integ_c = integ + sp[P_KI] * err * Ts
         lim = sp[P_INTEG_MAX]
@@ -409,7 +469,7 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
             # integrator while scaled (anti-windup).  Otherwise a force the
             # rotors cannot deliver saturates them and the vehicle loses its
             # attitude against the wall.
-            Wimp = W_spr + W_dmp - Wg
+            Wimp = W_spr + W_dmp - Wg - Wl
             l_imp = mv(M_inv, Wimp)
             l_tr = mv(M_inv, W_tr)
             lo = sp[P_LAM_MIN]
@@ -434,11 +494,20 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
     cs[S_ALPHA] = alpha if tank_on else 1.0
 
     # -- eq. (27) and allocation --------------------------------------------
-    Wc = W_spr + W_dmp - Wg + W_tr
+    Wc = W_spr + W_dmp - Wg - Wl + W_tr
     lam = out[O_LAM:O_LAM + 6]
-    mask = allocate_into(M, M_inv, alloc_w, sp[P_LAM_MIN], sp[P_LAM_MAX], Wc, lam)
+    tmin = 1.0
+    for i in range(6):
+        tmin = min(tmin, 1.0 + cs[S_DSCALE + i])
+    mask = allocate_into(M, M_inv, alloc_w, sp[P_LAM_MIN], sp[P_LAM_MAX] * tmin, Wc, lam)
     cmd = out[O_CMD:O_CMD + 6]
-    thrust_to_command(lam, sp[P_LAM_MAX], sp[P_CURVE_K], cmd)
+    lam_c = np.empty(6)
+    for i in range(6):
+        lam_c[i] = lam[i] / (1.0 + cs[S_DSCALE + i])
+    thrust_to_command(lam_c, sp[P_LAM_MAX], sp[P_CURVE_K], cmd)
+    # the tip-moment learning needs the rotors inside their range (a
+    # saturated allocation misses W_c, which the estimate would read as a scale)
+    cs[S_SATPREV] = 1.0 if (mask != 0 or scale < 1.0) else 0.0
 
     # -- rotor lag model: mean delivered thrust over the coming period ------
     lam_del = cs[S_LAMDEL:S_LAMDEL + 6]
@@ -449,12 +518,20 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
         lam_del[i] = lam[i] + (lam_del[i] - lam[i]) * c
     Wdel = mv(M, lam_mean)
     cs[S_WCMEAN:S_WCMEAN + 6] = Wdel
+    # The tank books what the rotors give on the thrust curve for the
+    # commands sent (lam / scale): a learnt scale that is wrong then costs
+    # tank energy, never passivity (the rotors' own deviation from the curve
+    # is theirs, outside the controller).  The observer uses the calibrated
+    # Wdel, the best estimate of what the rotors really deliver.
+    for i in range(6):
+        lam_mean[i] = lam_mean[i] / (1.0 + cs[S_DSCALE + i])
+    Wnom = mv(M, lam_mean)
     # What the tank port really exchanges over the coming period: everything
     # the rotors deliver beyond the passive impedance law -- the tracking
     # wrench, and also what saturation and rotor lag add or take away, so that
     # neither can inject energy behind the tank's back.
     for i in range(6):
-        cs[S_WPORT + i] = Wdel[i] - (W_spr[i] + W_dmp[i] - Wg[i])
+        cs[S_WPORT + i] = Wnom[i] - (W_spr[i] + W_dmp[i] - Wg[i])
 
     # -- remember what the next step books ----------------------------------
     cs[S_PHAT:S_PHAT + 6] = P_hat
@@ -554,6 +631,10 @@ class Controller:
         sp[P_TARE_TC] = tr.tare_time_constant_s
         sp[P_PUSH_V] = tr.max_push_speed_m_s
         sp[P_DROP] = tr.contact_drop_rate_N_s
+        sp[P_LEARN_TC] = c.model_learning_time_constant_s
+        sp[P_LEARN_F] = c.model_learning_max_force_N
+        sp[P_LEARN_T] = c.model_learning_max_torque_Nm
+        sp[P_SCALE_TC] = c.thrust_scale_time_constant_s
         self.sp = sp
         self.state = np.zeros(S_SIZE)
         self.out = np.zeros(O_SIZE)

@@ -1,0 +1,94 @@
+"""The controller against a vehicle that is not its model (issue 13), judged
+from the simulator's truth: the true contact force, the true energy balance.
+
+Targets (paper-experiment, 100 Hz, noisy state): model errors learnt in the
+free phases and a thrust scale learnt in contact bring the force back to the
+command; every change stays inside the tank's passivity argument
+(offboard/control/README.md)."""
+import functools
+
+import pytest
+
+from offboard.config import load_config
+from offboard.mission import load_scenario
+from sitl.inproc import run_inproc
+from sitl.sweep.verdict import judge
+
+MASS_15 = ["scenario.plant.mass_kg=1.84"]
+SAG_10 = ["scenario.plant.battery_sag_per_min=0.1875"]        # 10 % less thrust per command after the 32 s
+TARGET = ["scenario.plant.mass_kg=1.84", "scenario.plant.com_offset_m=[0.0, 0.02, 0.0]",
+          "scenario.plant.rotor_thrust_factors=[1.1, 0.9, 1.05, 0.95, 1.0, 0.92]",
+          "scenario.plant.weak_rotor=1", "scenario.plant.weak_rotor_factor=0.8",
+          "scenario.plant.battery_sag_per_min=0.1875"]
+NO_LEARNING = ["controller.model_learning_time_constant_s=0", "controller.thrust_scale_time_constant_s=0"]
+
+
+@functools.lru_cache(maxsize=None)
+def fly(plant: tuple, config: tuple = ()):
+    res = run_inproc(load_config(sets=list(config)), load_scenario("paper-experiment", list(plant)))
+    reg = next(p for p in res.summary["phases"] if p["name"] == "regulate")
+    return reg, judge(res)
+
+
+def test_a_15_percent_heavier_vehicle_delivers_the_commanded_force_once_its_mass_error_is_learnt():
+    reg, v = fly(tuple(MASS_15))
+    assert reg["force_rms_error_N"] <= 0.35
+    assert abs(reg["force_true_mean_N"] - reg["force_cmd_mean_N"]) < 0.35
+    blind, _ = fly(tuple(MASS_15), tuple(NO_LEARNING))
+    assert blind["force_rms_error_N"] > 1.0            # measured 1.53 N: the learning is what fixes it
+
+
+def test_battery_sag_during_contact_is_learnt_from_the_moment_about_the_tool_tip():
+    reg, _ = fly(tuple(SAG_10))
+    assert reg["force_rms_error_N"] <= 0.4
+    blind, _ = fly(tuple(SAG_10), ("controller.thrust_scale_time_constant_s=0",))
+    assert blind["force_rms_error_N"] > 0.55           # measured 0.66 N without the in-contact scale
+
+
+@pytest.mark.parametrize("plant", [MASS_15, SAG_10, TARGET], ids=["mass+15%", "sag10%", "all-faults"])
+def test_with_every_fault_learnt_the_flight_is_passive_on_every_interval_with_the_tank(plant):
+    _, v = fly(tuple(plant))
+    assert v["passive"] and v["passive_every_interval"], (v["max_generation_J"], v["passive_tol_J"])
+    assert v["tank_ok"] and v["stable"], v["checks"]
+    assert v["checks"]["upright"] and v["checks"]["saturation_not_permanent"]
+
+
+def test_the_target_fault_set_tracks_far_better_than_the_blind_controller():
+    reg, _ = fly(tuple(TARGET))
+    blind, _ = fly(tuple(TARGET), tuple(NO_LEARNING))
+    assert reg["force_rms_error_N"] <= 0.55            # measured 0.49 N (target 0.4: see the README's envelope)
+    assert blind["force_rms_error_N"] > 2.0 * reg["force_rms_error_N"]
+
+
+def test_a_fault_free_vehicle_flies_as_before_the_learning():
+    reg, v = fly(())
+    blind, _ = fly((), tuple(NO_LEARNING))
+    assert reg["force_rms_error_N"] <= 0.3
+    assert abs(reg["force_rms_error_N"] - blind["force_rms_error_N"]) < 0.02
+
+
+def _fly_with_a_wrong_thrust_scale(scale: float):
+    """paper-sim (fault-free vehicle) with the controller believing every
+    rotor gives ``scale`` x the thrust curve from the start."""
+    import sitl.inproc as ip
+    from offboard.control.controller import S_DSCALE
+
+    class Miscalibrated(ip.FlightComputer):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            self.controller.state[S_DSCALE:S_DSCALE + 6] = scale - 1.0
+
+    real = ip.FlightComputer
+    ip.FlightComputer = Miscalibrated
+    try:
+        return judge(run_inproc(load_config(), load_scenario("paper-sim")))
+    finally:
+        ip.FlightComputer = real
+
+
+def test_a_wrong_thrust_scale_costs_tank_energy_never_passivity():
+    """The tank books the thrust the commands give on the thrust curve, not
+    the calibrated guess: 15 % too much thrust commanded, moving, is paid."""
+    v = _fly_with_a_wrong_thrust_scale(0.85)
+    assert v["passive_every_interval"], (v["max_generation_J"], v["passive_tol_J"])
+    assert v["stable"] and v["tank_ok"]
