@@ -108,6 +108,11 @@ class VehicleConfig:
     gravity_m_s2: float = _f(9.81, "m/s^2", "gravity", positive)
 
 
+# The fused-state age the stack flies with (offboard/control/README.md,
+# "Latency"): 10 ms tracks paper-experiment at 0.27 N RMS, 20 ms flips it.
+MAX_STATE_LATENCY_S = 0.012
+
+
 def _rotor_index(v):
     return None if 0 <= v <= 6 else "must be 0 (none) or a rotor number 1..6"
 
@@ -146,7 +151,7 @@ class ControllerConfig:
     damping_translational_Ns_m: list = _fl([10.0, 10.0, 10.0], "N s/m", "K_d linear part, body frame", both(length(3), all_positive))
     damping_rotational_Nms_rad: list = _fl([0.5, 0.5, 0.5], "N m s/rad", "K_d angular part, body frame", both(length(3), all_positive))
     observer_gain_1_s: list = _fl([30.0] * 6, "1/s", "K_o per wrench component (tau, f); time constant 1/K_o", both(length(6), all_positive))
-    state_latency_s: float = _f(0.0, "s", "known age of the fused state; the controller predicts it forward by this much", lambda v: None if 0 <= v <= 0.1 else "must be in [0, 0.1]")
+    state_latency_s: float = _f(0.0, "s", "known age of the fused state; the controller predicts it forward by this much (the stated envelope: <= MAX_STATE_LATENCY_S)", lambda v: None if 0 <= v <= MAX_STATE_LATENCY_S else f"outside the stack's latency envelope [0, {MAX_STATE_LATENCY_S * 1e3:.0f} ms]: beyond it the attitude loop loses its phase margin (paper-experiment flips at 20 ms)")
     model_learning_time_constant_s: float = _f(1.0, "s", "in phases marked tare = true (tool free) the model error the estimate shows (mass, CoM offset, rotor spread, battery sag, steady wind) is learnt with this time constant into the observer's model and the gravity compensation (through the tank port), frozen elsewhere; 0: off", non_negative)
     model_learning_max_force_N: float = _f(4.0, "N", "bound of the learnt force (~25 % of the weight); a larger residual is a contact, not a model error: learning pauses", positive)
     model_learning_max_torque_Nm: float = _f(0.6, "N m", "bound of the learnt torque (a 2 cm CoM offset is ~0.3 N m)", positive)

@@ -13,7 +13,7 @@ def state(p, R, v, w):
 
 def test_known_state_latency_is_predicted_away_for_a_constant_twist():
     ref = Mission(load_scenario("paper-sim")).reference(1.0).copy()
-    d = 0.02
+    d = 0.01
     v, w = np.array([0.3, -0.1, 0.05]), np.array([0.2, -0.4, 0.1])
     R_old, p_old = so3_exp(np.array([0.05, -0.3, 0.1])), np.array([0.2, 0.0, -1.5])
     R_now, p_now = R_old @ so3_exp(w * d), p_old + v * d

@@ -92,3 +92,21 @@ def test_a_wrong_thrust_scale_costs_tank_energy_never_passivity():
     v = _fly_with_a_wrong_thrust_scale(0.85)
     assert v["passive_every_interval"], (v["max_generation_J"], v["passive_tol_J"])
     assert v["stable"] and v["tank_ok"]
+
+
+def test_the_stack_refuses_a_state_latency_beyond_its_envelope_with_one_line():
+    from offboard.config import MAX_STATE_LATENCY_S, ConfigError
+    load_config(sets=[f"controller.state_latency_s={MAX_STATE_LATENCY_S}"])
+    with pytest.raises(ConfigError) as e:
+        load_config(sets=["controller.state_latency_s=0.03"])
+    assert str(e.value).startswith("controller.state_latency_s") and "\n" not in str(e.value)
+
+
+def test_the_latency_envelope_is_where_the_physics_puts_it():
+    """paper-experiment at 100 Hz: 10 ms (told) still tracks <= 0.5 N RMS,
+    20 ms does not (the vehicle flips in the climb): the envelope (12 ms)
+    lies between."""
+    ok, _ = fly(("scenario.config.sensor.latency_s=0.01",), ("controller.state_latency_s=0.01",))
+    assert ok["force_rms_error_N"] <= 0.5
+    late, v = fly(("scenario.config.sensor.latency_s=0.02",), ("controller.state_latency_s=0.012",))
+    assert late["force_rms_error_N"] > 0.5 and not v["stable"]
