@@ -66,7 +66,9 @@ Q_GUST_ON = 22  # 1: gusts on
 Q_GUST = 23   # gust table: 3 axes x N_GUST components x (amplitude m/s, angular frequency rad/s, phase rad)
 N_GUST = 4
 GUST_PERIOD_RATIOS = (1.0, 1.9, 3.7, 7.3)   # incommensurate: the sum never repeats within a flight
-Q_SIZE = Q_GUST + 3 * N_GUST * 3
+Q_COM_ON = Q_GUST + 3 * N_GUST * 3   # 1: a CoM offset (else the plain equations, faster)
+Q_ROT_FAULT = Q_COM_ON + 1           # 1: some rotor factor != 1 or a battery sag (fault work booked)
+Q_SIZE = Q_ROT_FAULT + 1
 
 # truth outputs (the controller never reads these)
 T_FTIP = 0    # 3 contact force on the tool tip, NED, N (from walls)
@@ -172,11 +174,12 @@ def _deriv(t, p, v, R, w, Wr, q, J, J_inv, r_tip, feet, walls, ground, d, truth,
     # CoM offset c: Euler about the CoM, Newton for the CoM, written for O
     cx_, cy_, cz_ = q[Q_COM], q[Q_COM + 1], q[Q_COM + 2]
     g = q[Q_G]
-    # torque about the CoM of every force but gravity (which acts at the CoM):
-    # tau_c = tau_O - c x F
-    tx_ -= cy_ * fbz - cz_ * fby
-    ty_ -= cz_ * fbx - cx_ * fbz
-    tz_ -= cx_ * fby - cy_ * fbx
+    if q[Q_COM_ON] > 0.5:
+        # torque about the CoM of every force but gravity (which acts at the
+        # CoM): tau_c = tau_O - c x F
+        tx_ -= cy_ * fbz - cz_ * fby
+        ty_ -= cz_ * fbx - cx_ * fbz
+        tz_ -= cx_ * fby - cy_ * fbx
     jx = J[0, 0] * wx + J[0, 1] * wy + J[0, 2] * wz
     jy = J[1, 0] * wx + J[1, 1] * wy + J[1, 2] * wz
     jz = J[2, 0] * wx + J[2, 1] * wy + J[2, 2] * wz
@@ -189,27 +192,33 @@ def _deriv(t, p, v, R, w, Wr, q, J, J_inv, r_tip, feet, walls, ground, d, truth,
     d[3] = ax
     d[4] = ay
     d[5] = az
-    # acceleration of O without gravity, body frame: F/m - wd x c - w x (w x c)
-    wcx, wcy, wcz = wy * cz_ - wz * cy_, wz * cx_ - wx * cz_, wx * cy_ - wy * cx_
-    bx_ = fbx / m - (ay * cz_ - az * cy_) - (wy * wcz - wz * wcy)
-    by_ = fby / m - (az * cx_ - ax * cz_) - (wz * wcx - wx * wcz)
-    bz_ = fbz / m - (ax * cy_ - ay * cx_) - (wx * wcy - wy * wcx)
+    bx_ = fbx / m
+    by_ = fby / m
+    bz_ = fbz / m
+    if q[Q_COM_ON] > 0.5:
+        # acceleration of O without gravity, body frame: F/m - wd x c - w x (w x c)
+        wcx, wcy, wcz = wy * cz_ - wz * cy_, wz * cx_ - wx * cz_, wx * cy_ - wy * cx_
+        bx_ -= (ay * cz_ - az * cy_) + (wy * wcz - wz * wcy)
+        by_ -= (az * cx_ - ax * cz_) + (wz * wcx - wx * wcz)
+        bz_ -= (ax * cy_ - ay * cx_) + (wx * wcy - wy * wcx)
+        # the gravity torque of the CoM offset about O is a conservative field
+        # the controller's model (CoM at O) does not contain: booked with the
+        # environment, like a mass error (power = omega . (c x m g R^T e3))
+        penv += m * g * (wx * (cy_ * R[2, 2] - cz_ * R[2, 1]) + wy * (cz_ * R[2, 0] - cx_ * R[2, 2])
+                         + wz * (cx_ * R[2, 1] - cy_ * R[2, 0]))
     d[0] = R[0, 0] * bx_ + R[0, 1] * by_ + R[0, 2] * bz_
     d[1] = R[1, 0] * bx_ + R[1, 1] * by_ + R[1, 2] * bz_
     d[2] = R[2, 0] * bx_ + R[2, 1] * by_ + R[2, 2] * bz_ + g
-    # the gravity torque of the CoM offset about O is a conservative field the
-    # controller's model (CoM at O) does not contain: booked with the
-    # environment, like a mass error (power = omega . (c x m g R^T e3))
-    penv += m * g * (wx * (cy_ * R[2, 2] - cz_ * R[2, 1]) + wy * (cz_ * R[2, 0] - cx_ * R[2, 2])
-                     + wz * (cx_ * R[2, 1] - cy_ * R[2, 0]))
-    # the rotor faults' work: what the rotors deliver beyond (or short of) the
-    # thrust curve is outside the controller's model, booked with the
-    # environment like a mass error (the controller can only learn it)
-    vbx = R[0, 0] * v[0] + R[1, 0] * v[1] + R[2, 0] * v[2]
-    vby = R[0, 1] * v[0] + R[1, 1] * v[1] + R[2, 1] * v[2]
-    vbz = R[0, 2] * v[0] + R[1, 2] * v[1] + R[2, 2] * v[2]
-    pf = Wr[6] * wx + Wr[7] * wy + Wr[8] * wz + Wr[9] * vbx + Wr[10] * vby + Wr[11] * vbz
-    penv += pf
+    pf = 0.0
+    if q[Q_ROT_FAULT] > 0.5:
+        # the rotor faults' work: what the rotors deliver beyond (or short of)
+        # the thrust curve is outside the controller's model, booked with the
+        # environment like a mass error (the controller can only learn it)
+        vbx = R[0, 0] * v[0] + R[1, 0] * v[1] + R[2, 0] * v[2]
+        vby = R[0, 1] * v[0] + R[1, 1] * v[1] + R[2, 1] * v[2]
+        vbz = R[0, 2] * v[0] + R[1, 2] * v[1] + R[2, 2] * v[2]
+        pf = Wr[6] * wx + Wr[7] * wy + Wr[8] * wz + Wr[9] * vbx + Wr[10] * vby + Wr[11] * vbz
+        penv += pf
     d[6] = penv
     d[7] = pf
     if write_truth:
@@ -236,14 +245,15 @@ def _gust(q, a, t):
 
 
 @njit
-def _rotor_wrench(M, lam, dlam, Wr):
-    """Wr[0:6] = M lam, Wr[6:12] = M dlam."""
+def _rotor_wrench(M, lam, dlam, Wr, faults):
+    """Wr[0:6] = M lam, Wr[6:12] = M dlam (0 without rotor faults)."""
     for r in range(6):
         s = 0.0
         sf = 0.0
         for j in range(6):
             s += M[r, j] * lam[j]
-            sf += M[r, j] * dlam[j]
+            if faults:
+                sf += M[r, j] * dlam[j]
         Wr[r] = s
         Wr[6 + r] = sf
 
@@ -300,7 +310,7 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
             ps[X_LAM + i] = tgt + (lam - tgt) * c
             # the faults' share: thrust minus what the thrust curve would give
             dlam[i] = lam_avg[i] - lam_avg[i] / max(kf, 0.05)
-        _rotor_wrench(M, lam_avg, dlam, Wr)
+        _rotor_wrench(M, lam_avg, dlam, Wr, q[Q_ROT_FAULT] > 0.5)
         for i in range(3):
             for j in range(3):
                 R0[i, j] = ps[X_R + 3 * i + j]
@@ -347,7 +357,7 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
     lam_now = ps[X_LAM:X_LAM + 6].copy()
     for i in range(6):
         dlam[i] = lam_now[i] - lam_now[i] / max(q[Q_KROT + i] * kb, 0.05)
-    _rotor_wrench(M, lam_now, dlam, Wr)
+    _rotor_wrench(M, lam_now, dlam, Wr, q[Q_ROT_FAULT] > 0.5)
     _deriv(ps[X_T], ps[X_P:X_P + 3], ps[X_V:X_V + 3], Rs, ps[X_W:X_W + 3], Wr, q, J, J_inv,
            r_tip, feet, walls, ground, dd[0], truth, True, h)
 
@@ -425,11 +435,13 @@ class Plant:
             k[vehicle.weak_rotor - 1] *= vehicle.weak_rotor_factor
         self.q[Q_KROT:Q_KROT + 6] = k
         self.q[Q_SAG] = vehicle.battery_sag_per_min / 60.0
+        self.q[Q_COM_ON] = 1.0 if any(vehicle.com_offset_m) else 0.0
+        self.q[Q_ROT_FAULT] = 1.0 if (np.any(k != 1.0) or vehicle.battery_sag_per_min > 0) else 0.0
         self.q[Q_WIND:Q_WIND + 3] = vehicle.wind_m_s
         self.q[Q_CD] = vehicle.drag_coefficient_N_s2_m2
         if vehicle.gust_std_m_s > 0.0:
             self.q[Q_GUST_ON] = 1.0
-            self.q[Q_GUST:] = gust_table(vehicle.gust_std_m_s, vehicle.gust_period_s, vehicle.gust_seed)
+            self.q[Q_GUST:Q_COM_ON] = gust_table(vehicle.gust_std_m_s, vehicle.gust_period_s, vehicle.gust_seed)
         self.h = 1.0 / float(sim.physics_rate_hz)
         self.curve_k = float(vehicle.thrust_curve_k)
         self.ps = np.zeros(X_SIZE)
