@@ -1,5 +1,5 @@
-"""``hexa sim --transport udp|serial|inproc``: the plant and the offboard app
-connected over real MAVLink, in one process.
+"""``hexa sim --transport udp|serial|zenoh|inproc``: the plant and the offboard
+app connected over real MAVLink (or PX4's zenoh bridge), in one process.
 
 Both run in the *same asyncio loop* on purpose: in lockstep they take turns
 (state out, command back), so one loop has no thread hand-offs, no GIL
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import socket
 import time
 import tty
 
@@ -39,7 +40,7 @@ from sitl.inproc import SimResult, run_inproc
 from sitl.verdict import flight_verdict
 from sitl.world import AppTruth, series_from_record
 
-TRANSPORTS = ("udp", "serial", "inproc")
+TRANSPORTS = ("udp", "serial", "zenoh", "inproc")
 
 
 class SimLinkError(RuntimeError):
@@ -74,15 +75,32 @@ async def fly_linked(cfg: Config, sc: Scenario, transport: str = "udp", realtime
         t_app = open_serial(path, 921600)
         closers.append(lambda: os.close(slave))
         name = f"serial:{path}:921600"
+    elif transport != "zenoh":
+        raise ValueError(f"transport {transport!r}: expected udp, serial or zenoh")
+    if transport == "zenoh":
+        # PX4's zenoh bridge and the app.  Real time: two sessions over TCP on
+        # loopback.  Lockstep: one session routed in memory, polled on this
+        # loop -- the same keys, CDR payloads, attachments and tokens, without
+        # the GIL hand-offs of zenoh's socket threads (5-9x real time over TCP
+        # in one process, where the same flight over UDP makes 14x)
+        from offboard.px4_zenoh.link import open_zenoh_link
+        from sitl.zenoh_bridge import add_zenoh_bridge
+        port = _free_tcp_port()
+        eff = effective_config(cfg, sc)
+        ap_ep = add_zenoh_bridge(ap, listen=[f"tcp/127.0.0.1:{port}"], domain=eff.px4_zenoh.domain_id,
+                                 poll=not realtime, release=eff.px4_zenoh.px4_release)
+        closers.append(ap_ep.close)
+        link = ep = open_zenoh_link(f"zenoh/tcp/127.0.0.1:{port}", eff, app_ids=(APP_SYSID, APP_COMPID),
+                                    share=None if realtime else ap_ep.node)
     else:
-        raise ValueError(f"transport {transport!r}: expected udp or serial")
-    if wrap_plant_transport is not None:
-        t_plant = wrap_plant_transport(t_plant)
-    if wrap_app_transport is not None:
-        t_app = wrap_app_transport(t_app)
-    ap.add_link(t_plant, "onboard", name="plant")
-    key = signing_key if app_signing_key is ... else app_signing_key
-    ep = MavlinkEndpoint(t_app, APP_SYSID, APP_COMPID, signing_key=key, name=name)
+        if wrap_plant_transport is not None:
+            t_plant = wrap_plant_transport(t_plant)
+        if wrap_app_transport is not None:
+            t_app = wrap_app_transport(t_app)
+        ap.add_link(t_plant, "onboard", name="plant")
+        key = signing_key if app_signing_key is ... else app_signing_key
+        ep = MavlinkEndpoint(t_app, APP_SYSID, APP_COMPID, signing_key=key, name=name)
+        link = MavlinkAutopilotLink(ep)
     for s in sinks:     # the flight log's raw-link recording (log.tlog), if on
         if getattr(s, "tlog", None) is not None:
             ep.tap = s.tlog.write
@@ -91,7 +109,7 @@ async def fly_linked(cfg: Config, sc: Scenario, transport: str = "udp", realtime
     # simulated watchdog allows for it (on hardware link.state_timeout_periods).
     kw = {"state_timeout_s": 0.3 if realtime else 2.0}
     kw.update(app_kwargs or {})
-    app = OffboardApp(cfg, sc, MavlinkAutopilotLink(ep), sinks=sinks, truth_source=AppTruth(ap.truth_for), **kw)
+    app = OffboardApp(cfg, sc, link, sinks=sinks, truth_source=AppTruth(ap.truth_for), **kw)
     if on_app is not None:
         on_app(app)
     plant_task = asyncio.get_running_loop().create_task(ap.run())
@@ -111,6 +129,12 @@ async def fly_linked(cfg: Config, sc: Scenario, transport: str = "udp", realtime
         for c in closers:
             c()
     return res, ap, app
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def run_sim(cfg: Config, scenario: Scenario, transport: str = "udp", realtime: bool = False, *,
