@@ -1,8 +1,7 @@
-"""What happened in a logged flight, as text and as the paper's figures.
+"""What happened in a flight, as the paper's figures and as a check of its
+summary -- generic: plain arrays in (:class:`FigureData`), PNGs out.
 
-``report_text`` prints the same table as ``hexa sim`` (the summary is
-recomputed from the log with the same ``summarize``) plus what the log
-knows about itself; ``write_figures`` draws, with matplotlib's Agg backend:
+``write_figures`` draws, with matplotlib's Agg backend:
 
 * ``<stem>_force.png``  -- normal force: actual (sim truth), observer
   estimate, command, phases shaded (paper Figs. 3 and 5), and the errors;
@@ -13,17 +12,44 @@ knows about itself; ``write_figures`` draws, with matplotlib's Agg backend:
   periods with the port cut (alpha = 0) shaded;
 * ``<stem>_rotors.png`` -- allocated rotor thrusts against their limits,
   saturated periods shaded.
+
+``compare_summaries`` says where a summary recomputed from a log differs
+from the one the flight printed.
 """
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from flight_logs.reader import LoggedFlight
+__all__ = ["FigureData", "compare_summaries", "write_figures"]
 
-__all__ = ["report_text", "compare_summaries", "write_figures", "list_flights"]
+
+@dataclass
+class FigureData:
+    """Per control period (SI units), what the figures draw."""
+    title: str                 # the flight's name (scenario)
+    rate_hz: float             # control rate
+    t: np.ndarray              # s, flight time
+    phase: np.ndarray          # phase index
+    phase_names: list          # names of the phase indices (the loop's exit hold last)
+    f_cmd: np.ndarray          # N, commanded normal force (NaN while not tracking)
+    f_est: np.ndarray          # N, observer estimate
+    tank: np.ndarray           # J, tank energy E_t
+    port_open: np.ndarray      # bool, tank port open (alpha = 1)
+    tank_enabled: bool
+    tank_min_J: float          # E-
+    tank_max_J: float          # E+
+    thrust: np.ndarray         # N, (n, rotors) allocated thrusts
+    saturated: np.ndarray      # bool, a rotor at a limit
+    rotor_min_N: float
+    rotor_max_N: float
+    storage_label: str = ""    # what H_a is (topology)
+    f_true: np.ndarray | None = None       # N, true normal force (simulation only)
+    storage: np.ndarray | None = None      # J, H_a (simulation only)
+    env_energy: np.ndarray | None = None   # J, energy injected by the environment (simulation only)
 
 
 # ---------------------------------------------------------------------------
@@ -58,46 +84,6 @@ def compare_summaries(recomputed: dict, recorded: dict, rel: float = 1e-9) -> li
     return out
 
 
-def _table(summary: dict) -> str:
-    from flight_logs.summary import format_table
-    pa = summary["passivity"]
-    if pa.get("max_energy_excess_J") is not None:
-        return format_table(summary)
-    # a real flight: no environment truth, so no passivity figure
-    patched = dict(summary, passivity={"max_energy_excess_J": 0.0, "active_generation_s": 0.0})
-    lines = format_table(patched).splitlines()
-    return "\n".join("passivity  n/a (needs the environment's power: simulation logs only)"
-                     if ln.startswith("passivity") else ln for ln in lines)
-
-
-def report_text(flight: LoggedFlight, summary: dict) -> str:
-    info = flight.info
-    lines = [f"flight     {info.get('start_time_utc', '?')}  {info.get('sys_name', '?')} "
-             f"{info.get('sw_version', '')} ({str(info.get('ver_sw', ''))[:12]})  {info.get('ver_hw', '')}",
-             f"scenario   {flight.scenario_name}: {flight.scenario.description}".rstrip(": "),
-             f"tank       {'on, topology ' + flight.cfg.tank.topology if flight.cfg.tank.enabled else 'off'}"
-             f"   E- {flight.cfg.tank.min_J:g} J   E+ {flight.cfg.tank.max_J:g} J"
-             f"   E0 {flight.cfg.tank.initial_J:g} J",
-             ""]
-    lines.append(_table(summary))
-    events = [m for m in flight.messages if not m[2].startswith("phase ")]
-    if events:
-        lines += ["", f"events     {len(events)}"]
-        for t, level, text in events[:20]:
-            lines.append(f"  {t:9.3f} s  {level:<8} {text}")
-        if len(events) > 20:
-            lines.append(f"  ... {len(events) - 20} more ('hexa log export' lists them all)")
-    if flight.recorded_summary is not None:
-        diffs = compare_summaries(summary, flight.recorded_summary)
-        lines.append("")
-        if diffs:
-            lines.append(f"check      DIFFERS from the summary the flight printed ({len(diffs)}):")
-            lines += [f"  {d}" for d in diffs[:10]]
-        else:
-            lines.append("check      recomputed from the log data: same figures as the flight's summary")
-    return "\n".join(lines)
-
-
 # ---------------------------------------------------------------------------
 # figures
 
@@ -109,12 +95,11 @@ def _phase_spans(t, phase, dt):
         yield float(t[a]), float(t[b] if b < len(t) else t[-1] + dt), int(phase[a])
 
 
-def _shade_phases(ax, flight: LoggedFlight, label: bool):
+def _shade_phases(ax, d: FigureData, label: bool):
     from matplotlib.transforms import blended_transform_factory
-    rec = flight.record
-    t, phase = rec.view("t"), rec.view("phase")
-    dt = 1.0 / flight.rate_hz
-    names = flight.phase_names + ["exit"]     # the loop's exit hold after the scenario
+    t, phase = d.t, d.phase
+    dt = 1.0 / d.rate_hz
+    names = d.phase_names
     tr = blended_transform_factory(ax.transData, ax.transAxes)
     for j, (t0, t1, k) in enumerate(_phase_spans(t, phase, dt)):
         ax.axvspan(t0, t1, color="0.90" if j % 2 else "0.96", zorder=0, lw=0)
@@ -144,18 +129,11 @@ def _new(nrows, title, height=5.5):
     return fig, axes
 
 
-def _force_figure(flight: LoggedFlight):
-    from offboard.control.controller import O_FEST, R_FCMD, R_TRACK
-    from sitl.world import TR_FN
-    rec = flight.record
-    t = rec.view("t")
-    track = rec.view("ref")[:, R_TRACK] > 0.5
-    f_cmd = np.where(track, rec.view("ref")[:, R_FCMD], np.nan)
-    f_est = rec.view("out")[:, O_FEST]
-    f_true = rec.view("truth")[:, TR_FN] if flight.sim_truth else None
-    fig, (ax, ax2) = _new(2, f"Normal force on the surface - {flight.scenario_name}")
+def _force_figure(d: FigureData):
+    t, f_cmd, f_est, f_true = d.t, d.f_cmd, d.f_est, d.f_true
+    fig, (ax, ax2) = _new(2, f"Normal force on the surface - {d.title}")
     for a in (ax, ax2):
-        _shade_phases(a, flight, label=a is ax)
+        _shade_phases(a, d, label=a is ax)
     if f_true is not None:
         ax.plot(t, f_true, color="k", lw=1.3, label="actual (sim truth)")
     ax.plot(t, f_est, color="tab:blue", lw=1.1, label="observer estimate")
@@ -176,19 +154,16 @@ def _force_figure(flight: LoggedFlight):
     return fig
 
 
-def _energy_figure(flight: LoggedFlight):
+def _energy_figure(d: FigureData):
     from flight_logs.summary import active_generation, energy_excess
-    from sitl.world import TR_EENV, TR_STORAGE
-    rec = flight.record
-    t = rec.view("t")
-    dt = 1.0 / flight.rate_hz
-    storage, env = rec.view("truth")[:, TR_STORAGE], rec.view("truth")[:, TR_EENV]
+    t = d.t
+    dt = 1.0 / d.rate_hz
+    storage, env = d.storage, d.env_energy
     ex = energy_excess(storage, env)
     rising = active_generation(ex, dt)     # the very mask the summary counts
-    topo = flight.cfg.tank.topology if flight.cfg.tank.enabled else "no tank"
-    fig, (ax, ax2) = _new(2, f"Energies (storage H_a of eq. 39, {topo}) - {flight.scenario_name}")
+    fig, (ax, ax2) = _new(2, f"Energies (storage H_a of eq. 39, {d.storage_label}) - {d.title}")
     for a in (ax, ax2):
-        _shade_phases(a, flight, label=a is ax)
+        _shade_phases(a, d, label=a is ax)
         _shade_mask(a, t, rising, dt, "tab:red", "active generation" if a is ax2 else None)
     ax.plot(t, storage - storage[0], color="tab:green", lw=1.3, label="H_a(t) - H_a(0)")
     ax.plot(t, env - env[0], color="tab:purple", lw=1.3, ls="--", label="energy injected by the environment")
@@ -204,31 +179,28 @@ def _energy_figure(flight: LoggedFlight):
     return fig
 
 
-def _tank_figure(flight: LoggedFlight):
-    from offboard.control.controller import O_ALPHA, O_ET
-    rec = flight.record
-    t = rec.view("t")
-    dt = 1.0 / flight.rate_hz
-    tk = flight.cfg.tank
-    E = rec.view("out")[:, O_ET]
-    state = "" if tk.enabled else " (tank disabled)"
-    fig, (ax,) = _new(1, f"Energy tank{state} - {flight.scenario_name}", height=4.2)
-    _shade_phases(ax, flight, label=True)
-    if tk.enabled:
-        _shade_mask(ax, t, rec.view("out")[:, O_ALPHA] < 0.5, dt, "tab:red", "port cut (alpha = 0)")
+def _tank_figure(d: FigureData):
+    t = d.t
+    dt = 1.0 / d.rate_hz
+    E = d.tank
+    state = "" if d.tank_enabled else " (tank disabled)"
+    fig, (ax,) = _new(1, f"Energy tank{state} - {d.title}", height=4.2)
+    _shade_phases(ax, d, label=True)
+    if d.tank_enabled:
+        _shade_mask(ax, t, ~np.asarray(d.port_open, bool), dt, "tab:red", "port cut (alpha = 0)")
     ax.plot(t, E, color="tab:blue", lw=1.4, label="E_t")
-    ax.axhline(tk.min_J, color="tab:red", ls="--", lw=1.0, label=f"E- = {tk.min_J:g} J")
-    ax.axhline(tk.max_J, color="tab:green", ls="--", lw=1.0, label=f"E+ = {tk.max_J:g} J")
+    ax.axhline(d.tank_min_J, color="tab:red", ls="--", lw=1.0, label=f"E- = {d.tank_min_J:g} J")
+    ax.axhline(d.tank_max_J, color="tab:green", ls="--", lw=1.0, label=f"E+ = {d.tank_max_J:g} J")
     # zoom on E_t (its changes are the story, Fig. 6); a limit far off is noted, not drawn to scale
     lo, hi = float(np.nanmin(E)), float(np.nanmax(E))
     span = max(hi - lo, 2.0)
     y0, y1 = lo - 0.3 * span, hi + 0.3 * span
-    if tk.min_J >= lo - 3 * span:
-        y0 = min(y0, tk.min_J - 0.1 * span)
-    if tk.max_J <= hi + 3 * span:
-        y1 = max(y1, tk.max_J + 0.1 * span)
+    if d.tank_min_J >= lo - 3 * span:
+        y0 = min(y0, d.tank_min_J - 0.1 * span)
+    if d.tank_max_J <= hi + 3 * span:
+        y1 = max(y1, d.tank_max_J + 0.1 * span)
     ax.set_ylim(y0, y1)
-    for v, where in ((tk.min_J, "below"), (tk.max_J, "above")):
+    for v, where in ((d.tank_min_J, "below"), (d.tank_max_J, "above")):
         if not y0 <= v <= y1:
             for ln in ax.get_lines():
                 if ln.get_label().endswith(f"{v:g} J"):
@@ -240,22 +212,20 @@ def _tank_figure(flight: LoggedFlight):
     return fig
 
 
-def _rotors_figure(flight: LoggedFlight):
-    from offboard.control.controller import O_LAM, O_SAT
-    rec = flight.record
-    t = rec.view("t")
-    dt = 1.0 / flight.rate_hz
-    v = flight.cfg.vehicle
-    lam = rec.view("out")[:, O_LAM:O_LAM + 6]
-    sat = rec.view("out")[:, O_SAT] != 0
-    fig, (ax,) = _new(1, f"Rotor thrusts (allocated) - {flight.scenario_name}", height=4.6)
-    _shade_phases(ax, flight, label=True)
+def _rotors_figure(d: FigureData):
+    t = d.t
+    dt = 1.0 / d.rate_hz
+    lam = d.thrust
+    sat = np.asarray(d.saturated, bool)
+    lo, hi = d.rotor_min_N, d.rotor_max_N
+    fig, (ax,) = _new(1, f"Rotor thrusts (allocated) - {d.title}", height=4.6)
+    _shade_phases(ax, d, label=True)
     _shade_mask(ax, t, sat, dt, "tab:orange", "a rotor at a limit")
-    for i in range(6):
+    for i in range(lam.shape[1]):
         ax.plot(t, lam[:, i], lw=1.0, label=f"rotor {i + 1}")
-    ax.axhline(v.rotor_max_thrust_N, color="k", ls="--", lw=1.0, label=f"limits {v.rotor_min_thrust_N:g} / {v.rotor_max_thrust_N:g} N")
-    ax.axhline(v.rotor_min_thrust_N, color="k", ls="--", lw=1.0)
-    ax.set_ylim(v.rotor_min_thrust_N - 0.05 * v.rotor_max_thrust_N, 1.22 * v.rotor_max_thrust_N)
+    ax.axhline(hi, color="k", ls="--", lw=1.0, label=f"limits {lo:g} / {hi:g} N")
+    ax.axhline(lo, color="k", ls="--", lw=1.0)
+    ax.set_ylim(lo - 0.05 * hi, 1.22 * hi)
     ax.set_ylabel("thrust [N]")
     ax.set_xlabel("flight time [s]")
     ax.legend(loc="upper right", fontsize=8, ncol=4, framealpha=0.9)
@@ -263,43 +233,19 @@ def _rotors_figure(flight: LoggedFlight):
     return fig
 
 
-def write_figures(flight: LoggedFlight, out_dir: str | Path) -> list[Path]:
-    """Write the PNGs into ``out_dir`` (created); returns their paths."""
+def write_figures(d: FigureData, out_dir: str | Path, stem: str) -> list[Path]:
+    """Write the PNGs ``<stem>_<figure>.png`` into ``out_dir`` (created);
+    returns their paths.  The energy figure needs the storage and the
+    environment's energy (simulation truth)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    stem = Path(flight.path).stem
     makers = [("force", _force_figure), ("tank", _tank_figure), ("rotors", _rotors_figure)]
-    if flight.sim_truth:
+    if d.storage is not None and d.env_energy is not None:
         makers.insert(1, ("energy", _energy_figure))
     paths = []
     for name, make in makers:
-        fig = make(flight)
+        fig = make(d)
         p = out / f"{stem}_{name}.png"
         fig.savefig(p)
         paths.append(p)
     return paths
-
-
-# ---------------------------------------------------------------------------
-# list
-
-def list_flights(directory: str | Path) -> list[dict]:
-    """One entry per ``*.ulg`` in ``directory`` (sorted by name, i.e. start
-    time): file, scenario, duration_s, result (passive/active/n/a), tank_min_J,
-    closed; unreadable files have an ``error``."""
-    from flight_logs.reader import LogError, read_flight, summary_from_log
-    rows = []
-    for p in sorted(Path(directory).glob("*.ulg")):
-        row = {"file": p.name}
-        try:
-            f = read_flight(p)
-            s = summary_from_log(f)
-            ex = s["passivity"]["max_energy_excess_J"]
-            row.update(scenario=f.scenario_name, duration_s=f.duration_s,
-                       result="n/a" if ex is None else ("passive" if ex <= 1e-3 else "active"),
-                       tank_min_J=s["tank"]["min_J"] if f.cfg.tank.enabled else None,
-                       closed=f.closed, transport=f.info.get("transport"))
-        except LogError as e:
-            row["error"] = str(e).split(": ", 1)[-1]
-        rows.append(row)
-    return rows

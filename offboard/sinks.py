@@ -9,10 +9,11 @@ from .config import Config
 from .mission import Scenario
 
 
-def make_sinks(cfg: Config, sc: Scenario, transport: str, realtime: bool, quiet: bool = False):
+def make_sinks(cfg: Config, sc: Scenario, transport: str, realtime: bool, quiet: bool = False, truth=None):
     """Flight log, telemetry and (on a terminal, unless ``quiet``) the
     progress line; each one failing to start is a warning, never a reason
-    not to fly."""
+    not to fly.  ``truth``: the dtype of the truth rows the harness records
+    beside the flight (None on hardware), for the log."""
     sinks, info = [], {}
     from .progress import ProgressLine
     line = ProgressLine.for_terminal(sc, quiet)
@@ -20,8 +21,8 @@ def make_sinks(cfg: Config, sc: Scenario, transport: str, realtime: bool, quiet:
         sinks.append(line)
     if cfg.log.enabled:
         try:
-            from flight_logs.recorder import ULogSink
-            sink = ULogSink.for_flight(cfg, sc, transport=transport, lockstep=not realtime)
+            from offboard.flightlog.recorder import ULogSink
+            sink = ULogSink.for_flight(cfg, sc, transport=transport, lockstep=not realtime, truth=truth)
             sinks.append(sink)
             info["log_path"] = str(sink.path)
         except ImportError:
@@ -41,7 +42,7 @@ def make_sinks(cfg: Config, sc: Scenario, transport: str, realtime: bool, quiet:
 
 def close_sinks(sinks, summary=None) -> None:
     """Close every sink; the flight log also stores the flight's summary."""
-    from flight_logs.recorder import ULogSink
+    from offboard.flightlog.recorder import ULogSink
     for s in sinks:
         try:
             s.close(summary) if isinstance(s, ULogSink) else s.close()

@@ -63,7 +63,7 @@ from offboard.mavlink.codec import (PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_MAIN_ALT
                                     px4_custom_mode, px4_mode_name)
 from offboard.mavlink.links import MavlinkEndpoint, Transport
 from offboard.mission import effective_config
-from sitl.world import TR_SIZE, TruthProbe, make_plant
+from sitl.world import TRUTH, TruthProbe, make_plant
 from sitl.physics.sensors import FusedStateSensor
 
 log = logging.getLogger("hexa.plant")
@@ -400,12 +400,12 @@ class Autopilot:
         now = self.now_us()
         self._last_state_us = now
         if self.record_truth:
-            self._truth[now] = self.probe.sample_plant(np.full(TR_SIZE, np.nan))
+            self._truth[now] = self.probe.sample_plant(np.full((), np.nan, TRUTH))
         self._last_publish_wall = time.monotonic()
         self._service(now, stepped=True)
 
-    def truth_for(self, time_usec: int) -> np.ndarray | None:
-        """The plant's truth row (sitl.inproc TR_* layout, plant half) at the
+    def truth_for(self, time_usec: int):
+        """The plant's truth row (a TRUTH record of sitl.loop, plant half) at the
         state stamped ``time_usec``; rows are handed out once."""
         return self._truth.pop(time_usec, None)
 

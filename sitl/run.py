@@ -24,7 +24,8 @@ class FlightFailed(CommandFailed):
 
 def fly_simulation(cfg: Config, sc: Scenario, *, transport: str = "udp", realtime: bool = False,
                    quiet: bool = False, signing_key: bytes | None = None) -> dict:
-    sinks, info = make_sinks(cfg, sc, transport, realtime, quiet)
+    from sitl.world import TRUTH
+    sinks, info = make_sinks(cfg, sc, transport, realtime, quiet, truth=TRUTH)
     summary = None
     try:
         if transport == "inproc":

@@ -71,12 +71,11 @@ def _fly_with_a_wrong_thrust_scale(scale: float):
     """paper-sim (fault-free vehicle) with the controller believing every
     rotor gives ``scale`` x the thrust curve from the start."""
     import sitl.inproc as ip
-    from offboard.control.controller import S_DSCALE
 
     class Miscalibrated(ip.FlightComputer):
         def __init__(self, *a, **k):
             super().__init__(*a, **k)
-            self.controller.state[S_DSCALE:S_DSCALE + 6] = scale - 1.0
+            self.controller.state["thrust_scale_delta"] = scale - 1.0
 
     real = ip.FlightComputer
     ip.FlightComputer = Miscalibrated

@@ -11,6 +11,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from offboard.geometry import quat_is_valid
+from offboard.control.records import MEASURED, new as new_record
 from offboard.mavlink.codec import (PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, checked_state_from_odometry,
                                     px4_mode_name)
 from offboard.mavlink.links import MavlinkEndpoint
@@ -40,7 +41,7 @@ class MavlinkAutopilotLink(AutopilotLink):
         self.counters = endpoint.counters
         self.target = None                 # (sysid, compid) of the autopilot
         self.custom_mode = 0
-        self._x = np.zeros(13)
+        self._x = new_record(MEASURED)     # the decoded fused state
         self._act = mav.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [0.0] * 8)
         self._cmd_buf = [0.0] * 8
         self._pending: dict[int, str] = {}     # MAVLink command id -> session command awaiting its ACK

@@ -64,7 +64,7 @@ def _nan_to_none(obj):
 
 
 def _read(cmd: str, path):
-    from flight_logs.reader import read_flight
+    from .reader import read_flight
     flight = read_flight(path)
     for w in flight.warnings:
         _warn(cmd, f"{flight.path}: {w}")
@@ -74,7 +74,7 @@ def _read(cmd: str, path):
 # ---------------------------------------------------------------------------
 
 def _list(args) -> int:
-    from flight_logs.report import list_flights
+    from .report import list_flights
     d = Path(getattr(args, "dir", None) or "logs")
     if not d.is_dir():
         raise LogError(f"{d}: no such directory")
@@ -104,8 +104,8 @@ def log_list_main(args: argparse.Namespace) -> int:
 
 
 def _report(args) -> int:
-    from flight_logs.reader import summary_from_log
-    from flight_logs.report import report_text, write_figures
+    from .reader import summary_from_log
+    from .report import report_text, write_figures
     flight = _read("report", args.file)
     summary = summary_from_log(flight)
     print(report_text(flight, summary))
@@ -126,7 +126,7 @@ def log_report_main(args: argparse.Namespace) -> int:
 
 
 def _replay(args) -> int:
-    from flight_logs.replay import replay
+    from .replay import replay
     flight = _read("replay", args.file)
     tol = float(getattr(args, "tolerance", 0.0) or 0.0)
     if not tol >= 0:

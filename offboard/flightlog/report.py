@@ -1,0 +1,110 @@
+"""What happened in a logged flight, as text and as the paper's figures.
+
+``report_text`` prints the same table as ``hexa sim`` (the summary is
+recomputed from the log with the same ``summarize``) plus what the log
+knows about itself; ``write_figures`` hands the flight's records, by name,
+to the generic figures of :mod:`flight_logs.report`; ``list_flights`` is
+``hexa log list``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from flight_logs.report import FigureData, compare_summaries
+from flight_logs.report import write_figures as _write_figures
+
+from .reader import LoggedFlight
+
+__all__ = ["report_text", "write_figures", "figure_data", "list_flights"]
+
+
+def _table(summary: dict) -> str:
+    from flight_logs.summary import format_table
+    pa = summary["passivity"]
+    if pa.get("max_energy_excess_J") is not None:
+        return format_table(summary)
+    # a real flight: no environment truth, so no passivity figure
+    patched = dict(summary, passivity={"max_energy_excess_J": 0.0, "active_generation_s": 0.0})
+    lines = format_table(patched).splitlines()
+    return "\n".join("passivity  n/a (needs the environment's power: simulation logs only)"
+                     if ln.startswith("passivity") else ln for ln in lines)
+
+
+def report_text(flight: LoggedFlight, summary: dict) -> str:
+    info = flight.info
+    lines = [f"flight     {info.get('start_time_utc', '?')}  {info.get('sys_name', '?')} "
+             f"{info.get('sw_version', '')} ({str(info.get('ver_sw', ''))[:12]})  {info.get('ver_hw', '')}",
+             f"scenario   {flight.scenario_name}: {flight.scenario.description}".rstrip(": "),
+             f"tank       {'on, topology ' + flight.cfg.tank.topology if flight.cfg.tank.enabled else 'off'}"
+             f"   E- {flight.cfg.tank.min_J:g} J   E+ {flight.cfg.tank.max_J:g} J"
+             f"   E0 {flight.cfg.tank.initial_J:g} J",
+             ""]
+    lines.append(_table(summary))
+    events = [m for m in flight.messages if not m[2].startswith("phase ")]
+    if events:
+        lines += ["", f"events     {len(events)}"]
+        for t, level, text in events[:20]:
+            lines.append(f"  {t:9.3f} s  {level:<8} {text}")
+        if len(events) > 20:
+            lines.append(f"  ... {len(events) - 20} more ('hexa log export' lists them all)")
+    if flight.recorded_summary is not None:
+        diffs = compare_summaries(summary, flight.recorded_summary)
+        lines.append("")
+        if diffs:
+            lines.append(f"check      DIFFERS from the summary the flight printed ({len(diffs)}):")
+            lines += [f"  {d}" for d in diffs[:10]]
+        else:
+            lines.append("check      recomputed from the log data: same figures as the flight's summary")
+    return "\n".join(lines)
+
+
+def figure_data(flight: LoggedFlight) -> FigureData:
+    """The figures' arrays from a logged flight's records (truth by name)."""
+    rec = flight.record
+    ref, out = rec.view("ref"), rec.view("out")
+    track = ref["tracking"] > 0.5
+    tk, v = flight.cfg.tank, flight.cfg.vehicle
+    d = FigureData(title=flight.scenario_name, rate_hz=flight.rate_hz, t=rec.view("t"), phase=rec.view("phase"),
+                   phase_names=flight.phase_names + ["exit"],      # the loop's exit hold after the scenario
+                   f_cmd=np.where(track, ref["force_cmd_N"], np.nan), f_est=out["observer"]["force_normal_N"],
+                   tank=out["tank"]["energy_J"], port_open=out["tank"]["alpha"] > 0.5, tank_enabled=tk.enabled,
+                   tank_min_J=tk.min_J, tank_max_J=tk.max_J, thrust=out["rotors"]["thrust_N"],
+                   saturated=out["rotors"]["saturation"] != 0, rotor_min_N=v.rotor_min_thrust_N,
+                   rotor_max_N=v.rotor_max_thrust_N, storage_label=tk.topology if tk.enabled else "no tank")
+    if flight.sim_truth and rec.truth is not None:
+        tr = rec.view("truth")
+        d.f_true = tr["contact"]["normal_force_N"]
+        d.storage, d.env_energy = tr["energy"]["storage_J"], tr["contact"]["env_energy_J"]
+    return d
+
+
+def write_figures(flight: LoggedFlight, out_dir: str | Path) -> list[Path]:
+    """Write the flight's PNGs into ``out_dir`` (created); returns their paths."""
+    return _write_figures(figure_data(flight), out_dir, Path(flight.path).stem)
+
+
+# ---------------------------------------------------------------------------
+# list
+
+def list_flights(directory: str | Path) -> list[dict]:
+    """One entry per ``*.ulg`` in ``directory`` (sorted by name, i.e. start
+    time): file, scenario, duration_s, result (passive/active/n/a), tank_min_J,
+    closed; unreadable files have an ``error``."""
+    from .reader import LogError, read_flight, summary_from_log
+    rows = []
+    for p in sorted(Path(directory).glob("*.ulg")):
+        row = {"file": p.name}
+        try:
+            f = read_flight(p)
+            s = summary_from_log(f)
+            ex = s["passivity"]["max_energy_excess_J"]
+            row.update(scenario=f.scenario_name, duration_s=f.duration_s,
+                       result="n/a" if ex is None else ("passive" if ex <= 1e-3 else "active"),
+                       tank_min_J=s["tank"]["min_J"] if f.cfg.tank.enabled else None,
+                       closed=f.closed, transport=f.info.get("transport"))
+        except LogError as e:
+            row["error"] = str(e).split(": ", 1)[-1]
+        rows.append(row)
+    return rows
