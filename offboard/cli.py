@@ -61,9 +61,12 @@ def config_main(args) -> int:
     (or as JSON); or, with --describe, the reference of every key."""
     import json
     from flight_logs.toml_text import dumps
-    from .config import describe, load_config, to_dict
+    from .config import PlantConfig, VehicleConfig, describe, load_config, to_dict
     if args.describe:
-        for key, default, unit, doc in describe():
+        # the config, then a scenario's [plant] faults (its vehicle keys are vehicle.*'s)
+        vehicle_keys = {f"scenario.plant.{k}" for k, *_ in describe(VehicleConfig)}
+        rows = describe() + [r for r in describe(PlantConfig, "scenario.plant.") if r[0] not in vehicle_keys]
+        for key, default, unit, doc in rows:
             print(f"{key:<45} {str(default):<28} {unit:<10} {doc}")
         return 0
     cfg = load_config(args.config, args.set)
