@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from sitl.physics.sensors import sensor_sample
-from sitl.physics.vehicle import Q_MASS, T_FN, T_PENV, X_EENV, X_LAM, X_P, X_R, X_V, X_W, kinetic_energy, plant_advance
+from sitl.physics.vehicle import T_FN, T_PENV, X_EENV, X_LAM, X_P, X_R, X_V, X_W, kinetic_energy, plant_advance
 
 from offboard._jit import njit
 from offboard.airframe import command_to_thrust
@@ -52,8 +52,8 @@ TRUTH = np.dtype([
 
 
 @njit
-def plant_truth_into(ps, truth, mass, J, dm_g, z0, r):
-    """The plant's half of a truth row ``r`` (a TRUTH record)."""
+def plant_truth_into(ps, truth, q, J, dm_g, z0, r):
+    """The plant's half of a truth row ``r`` (a TRUTH record; q: the plant's parameters)."""
     R = ps[X_R:X_R + 9].copy().reshape(3, 3)
     st = r.state
     st.position[:] = ps[X_P:X_P + 3]
@@ -65,7 +65,7 @@ def plant_truth_into(ps, truth, mass, J, dm_g, z0, r):
     # a model mass error leaves a residual (conservative) gravity field: it
     # belongs to the passive environment's port
     r.contact.env_energy_J = ps[X_EENV] + dm_g * (ps[X_P + 2] - z0)
-    r.energy.kinetic_J = kinetic_energy(ps, mass, J)
+    r.energy.kinetic_J = kinetic_energy(ps, q, J)
     r.rotors.thrust_N[:] = ps[X_LAM:X_LAM + 6]
 
 
@@ -92,9 +92,9 @@ def controller_truth_into(r, cs, out, model, tank_on, paper):
 
 
 @njit
-def plant_truth_0d(ps, truth, mass, J, dm_g, z0, r):
+def plant_truth_0d(ps, truth, q, J, dm_g, z0, r):
     """:func:`plant_truth_into` into a record held as a 0-d array."""
-    plant_truth_into(ps, truth, mass, J, dm_g, z0, r[()])
+    plant_truth_into(ps, truth, q, J, dm_g, z0, r[()])
 
 
 @njit
@@ -128,7 +128,7 @@ def fly_periods(k0, k1, Ts, n_sub,
         out = rec_out[k]
         controller_step(cs, meas, rec_ref[k], sp, model, out)
         row = rec_truth[k]
-        plant_truth_into(ps, ptruth, q[Q_MASS], Jp, dm_g, z0, row)
+        plant_truth_into(ps, ptruth, q, Jp, dm_g, z0, row)
         controller_truth_into(row, cs, out, model, tank_on, paper)
         rec_t[k] = k * Ts
         command = out.rotors.command

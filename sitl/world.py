@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from offboard.config import Config, VehicleConfig, build, deep_merge, to_dict
+from offboard.config import Config, PlantConfig, build, deep_merge, to_dict, validate_plant
 from offboard.flight import FlightComputer, FlightRecord, series_from_record  # noqa: F401 - re-exported
 from offboard.geometry import euler_to_rot
 from offboard.mission import Scenario
@@ -33,11 +33,9 @@ def truth_record(capacity: int) -> FlightRecord:
 
 
 def plant_vehicle(cfg: Config, sc: Scenario):
-    """The TRUE vehicle: the controller's model with the scenario's [plant]
-    overrides (mass/inertia errors); the model itself when there are none."""
-    if not sc.plant:
-        return cfg.vehicle
-    return build(VehicleConfig, deep_merge(to_dict(cfg.vehicle), sc.plant), "scenario.plant.")
+    """The TRUE vehicle (a PlantConfig): the controller's model with the
+    scenario's [plant] overrides (model errors and faults) on top."""
+    return validate_plant(build(PlantConfig, deep_merge(to_dict(cfg.vehicle), sc.plant or {}), "scenario.plant."))
 
 
 def make_plant(cfg: Config, sc: Scenario, true_vehicle=None) -> Plant:
@@ -73,7 +71,7 @@ class TruthProbe:
     def sample_plant(self, r=None):
         pl = self.plant
         r = self.row if r is None else r
-        plant_truth_0d(pl.ps, pl.truth, pl.mass, pl.J, self.dm_g, self.z0, r)
+        plant_truth_0d(pl.ps, pl.truth, pl.q, pl.J, self.dm_g, self.z0, r)
         return r
 
     def sample(self):
