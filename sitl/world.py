@@ -94,6 +94,10 @@ class AppTruth:
     def __init__(self, plant_half):
         self.plant_half = plant_half     # time_usec -> row | None
 
+    def warm(self, controller) -> None:
+        """Compile the truth kernel now, not in the first real-time period."""
+        complete_truth(np.full((), np.nan, TRUTH), controller)
+
     def row(self, time_usec: int, controller):
         r = self.plant_half(time_usec)
         if r is not None:

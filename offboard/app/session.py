@@ -551,8 +551,12 @@ class OffboardApp:
             raise Refused(why)
         # load the compiled controller now, not in the first control period,
         # and keep what exists out of the garbage collector's full passes
-        FlightComputer(self.cfg, self.sc).tick(0.0, x.copy())
+        warm_fc = FlightComputer(self.cfg, self.sc)
+        warm_fc.tick(0.0, x.copy())
         self.loss_of_control.warm(x)
+        warm_truth = getattr(self.truth_source, "warm", None)     # simulation truth kernels, if any
+        if callable(warm_truth):
+            warm_truth(warm_fc.controller)
         for snk in self.sinks:             # sinks with compiled kernels (the flight log) compile now too
             warm = getattr(snk, "warm", None)
             if callable(warm):

@@ -115,6 +115,7 @@ class Autopilot:
         own controller allocates once."""
         spare = make_plant(cfg, scenario, true_vehicle)
         spare.advance(np.asarray(self.plant.hover_thrust(), float), self.Ts)
+        TruthProbe(spare, None, scenario, cfg.vehicle.mass_kg).sample_plant(np.full((), np.nan, TRUTH))
         self.nav.hold_thrust(self.x, self.x[0:3].copy(), np.zeros(3), 0.0)
         self.plant.thrust_from_commands(np.full(6, 0.5))
     # ------------------------------------------------------------------
