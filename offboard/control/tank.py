@@ -8,10 +8,39 @@ are gated *predictively*: a port may only be opened when the tank can pay
 what it is expected to draw over the next period, times a safety factor.
 With alpha = 0 the wrench-tracking integrator freezes (anti-windup) and the
 gate re-opens only once E_t has climbed E_hys above E^- (hysteresis).
+
+Three laws, each a pure function of floats (tested against hand-computed
+cases in ``tests/test_tank_laws.py``):
+
+- :func:`tank_debit`  the update of eq. (34) for an active port: the energy
+  the port exchanged over the period leaves the tank (or, handed back,
+  enters it up to E^+); never below E^-: what it could not pay is counted.
+- :func:`tank_credit` the eta/beta terms of eq. (34)-(35): a share eta of
+  what a damper dissipated enters the tank, nothing above E^+.
+- :func:`tank_gate`   alpha of eq. (36): predictive, with hysteresis.
 """
 from __future__ import annotations
 
 from .._jit import njit
+
+
+@njit
+def tank_debit(E, drawn, E_min, E_max):
+    """Book ``drawn`` J (what an active port put into the physical world over
+    the last period; negative: what it handed back) against the tank.
+
+    Handed-back energy fills the tank up to E^+ and no further (beta = 0 for
+    the rest: it stays in the world, i.e. is dissipated by the booking); a
+    tank already above E^+ is not raised.  A draw never takes the tank below
+    E^-: the gate opened the port only when the tank could pay, so what
+    reaches past E^- is the rotors' saturation/lag residual, and it is
+    returned as ``unpaid`` (J >= 0) so the caller can count it, never hide it.
+    Returns (E_new, unpaid)."""
+    E_new = min(E - drawn, max(E, E_max))
+    if E_new < E_min and drawn > 0.0:
+        floor = min(E, E_min)
+        return floor, floor - E_new
+    return E_new, 0.0
 
 
 @njit
@@ -31,7 +60,9 @@ def tank_credit(E, dissipated, eta, E_max):
 @njit
 def tank_gate(E, alpha_prev, need, E_min, E_hys):
     """alpha of eq. (36), predictive and with hysteresis.  ``need`` (J) is the
-    energy the port is expected to draw over the next period (>= 0)."""
+    energy the port is expected to draw over the next period (>= 0): an open
+    port stays open while E - need >= E^-; a closed one re-opens only when
+    E - need >= E^- + E_hys."""
     if alpha_prev > 0.5:
         return 1.0 if E - need >= E_min else 0.0
     return 1.0 if E - need >= E_min + E_hys else 0.0
