@@ -85,14 +85,15 @@ def _list(args) -> int:
         print(f"no flight logs (*.ulg) in {d}")
         return EXIT_OK
     w = max(24, *(len(r["file"]) for r in rows))
-    print(f"{'file':<{w}}  {'scenario':<18}{'duration':>10}  {'result':<9}{'tank min':>10}")
+    print(f"{'file':<{w}}  {'scenario':<18}{'duration':>10}  {'result':<9}{'max gen J':>11}{'tank min':>10}")
     for r in rows:
         if "error" in r:
             print(f"{r['file']:<{w}}  unreadable: {r['error']}")
             continue
         tank = "-" if r["tank_min_J"] is None else f"{r['tank_min_J']:.2f} J"
         cut = "" if r["closed"] else "  (cut: not closed)"
-        print(f"{r['file']:<{w}}  {r['scenario']:<18}{r['duration_s']:>8.2f} s  {r['result']:<9}{tank:>10}{cut}")
+        gen = "-" if r.get("max_generation_J") is None else f"{r['max_generation_J']:+.4f}"
+        print(f"{r['file']:<{w}}  {r['scenario']:<18}{r['duration_s']:>8.2f} s  {r['result']:<9}{gen:>11}{tank:>10}{cut}")
     return EXIT_OK
 
 

@@ -195,8 +195,7 @@ def summary_from_log(flight: LoggedFlight) -> dict:
     ``hexa sim`` (:func:`flight_logs.summary.summarize`).  Without simulation
     truth (a real flight) the passivity figures are None: they need the
     power the environment delivered."""
-    from flight_logs.summary import summarize
-    from offboard.sim import series_from_record
+    from offboard.sim import summary_of
 
     cfg, info = flight.cfg, flight.info
     Ts = 1.0 / flight.rate_hz
@@ -210,12 +209,11 @@ def summary_from_log(flight: LoggedFlight) -> dict:
             "control_rate_hz": flight.rate_hz, "tank_topology": cfg.tank.topology}
     first = copy.copy(flight.record)     # same arrays, first n rows
     first.n = n
-    series = series_from_record(first, flight.phase_names, cfg.tank.enabled)
     with np.errstate(invalid="ignore"):
-        s = summarize(series, tank_enabled=cfg.tank.enabled, meta=meta)
+        s = summary_of(first, cfg, flight.scenario, meta)
     if not flight.sim_truth:
-        s["passivity"] = {"max_energy_excess_J": None, "active_generation_s": None,
-                          "final_energy_excess_J": None}
+        s["passivity"] = {k: None for k in s["passivity"]}
+        s.pop("physical", None)
         for ph in s["phases"]:
             for k in ("force_rms_error_N", "estimate_rms_error_N", "force_true_mean_N"):
                 v = ph.get(k)

@@ -61,13 +61,17 @@ def compare_summaries(recomputed: dict, recorded: dict, rel: float = 1e-9) -> li
 def _table(summary: dict) -> str:
     from flight_logs.summary import format_table
     pa = summary["passivity"]
-    if pa.get("max_energy_excess_J") is not None:
+    if pa.get("max_generation_J") is not None:
         return format_table(summary)
     # a real flight: no environment truth, so no passivity figure
-    patched = dict(summary, passivity={"max_energy_excess_J": 0.0, "active_generation_s": 0.0})
-    lines = format_table(patched).splitlines()
-    return "\n".join("passivity  n/a (needs the environment's power: simulation logs only)"
-                     if ln.startswith("passivity") else ln for ln in lines)
+    lines = format_table(summary).splitlines()
+    out = []
+    for ln in lines:
+        if ln.startswith("passivity"):
+            out.append("passivity  n/a (needs the environment's power: simulation logs only)")
+        elif not ln.startswith("           excess from t=0"):
+            out.append(ln)
+    return "\n".join(out)
 
 
 def report_text(flight: LoggedFlight, summary: dict) -> str:
@@ -177,14 +181,15 @@ def _force_figure(flight: LoggedFlight):
 
 
 def _energy_figure(flight: LoggedFlight):
-    from flight_logs.summary import active_generation, energy_excess
+    from flight_logs.summary import active_generation, energy_excess, passivity_tolerance_J
     from offboard.sim import TR_EENV, TR_STORAGE
     rec = flight.record
     t = rec.view("t")
     dt = 1.0 / flight.rate_hz
     storage, env = rec.view("truth")[:, TR_STORAGE], rec.view("truth")[:, TR_EENV]
     ex = energy_excess(storage, env)
-    rising = active_generation(ex, dt)     # the very mask the summary counts
+    # the very mask the summary counts (generation above the verdict's tolerance)
+    rising = active_generation(ex, passivity_tolerance_J(flight.cfg, flight.scenario))
     topo = flight.cfg.tank.topology if flight.cfg.tank.enabled else "no tank"
     fig, (ax, ax2) = _new(2, f"Energies (storage H_a of eq. 39, {topo}) - {flight.scenario_name}")
     for a in (ax, ax2):
@@ -247,7 +252,12 @@ def _rotors_figure(flight: LoggedFlight):
     dt = 1.0 / flight.rate_hz
     v = flight.cfg.vehicle
     lam = rec.view("out")[:, O_LAM:O_LAM + 6]
-    sat = rec.view("out")[:, O_SAT] != 0
+    # the summary's saturation: the allocation saturated, or a rotor held at
+    # a limit (the tracking limiter parks one at 0 N without the allocation
+    # saturating)
+    from flight_logs.summary import AT_BOUND_N
+    sat = (rec.view("out")[:, O_SAT] != 0) | np.any((lam <= v.rotor_min_thrust_N + AT_BOUND_N)
+                                                     | (lam >= v.rotor_max_thrust_N - AT_BOUND_N), axis=1)
     fig, (ax,) = _new(1, f"Rotor thrusts (allocated) - {flight.scenario_name}", height=4.6)
     _shade_phases(ax, flight, label=True)
     _shade_mask(ax, t, sat, dt, "tab:orange", "a rotor at a limit")
@@ -288,15 +298,17 @@ def list_flights(directory: str | Path) -> list[dict]:
     time): file, scenario, duration_s, result (passive/active/n/a), tank_min_J,
     closed; unreadable files have an ``error``."""
     from flight_logs.reader import LogError, read_flight, summary_from_log
+    from flight_logs.summary import passive_label
     rows = []
     for p in sorted(Path(directory).glob("*.ulg")):
         row = {"file": p.name}
         try:
             f = read_flight(p)
             s = summary_from_log(f)
-            ex = s["passivity"]["max_energy_excess_J"]
+            label = passive_label(s["passivity"])
             row.update(scenario=f.scenario_name, duration_s=f.duration_s,
-                       result="n/a" if ex is None else ("passive" if ex <= 1e-3 else "active"),
+                       result="n/a" if label is None else label.lower(),
+                       max_generation_J=s["passivity"]["max_generation_J"],
                        tank_min_J=s["tank"]["min_J"] if f.cfg.tank.enabled else None,
                        closed=f.closed, transport=f.info.get("transport"))
         except LogError as e:

@@ -13,10 +13,10 @@ import numpy as np
 
 from sitl.physics.sensors import FusedStateSensor
 from sitl.physics.vehicle import Q_LAM_MAX, Plant
-from flight_logs.summary import Series, summarize
+from flight_logs.summary import Series, passivity_tolerance_J, summarize
 
 from .config import Config, VehicleConfig, build, config_from_dict, deep_merge, to_dict
-from .control.controller import O_ET, O_FEST, O_SAT, R_FCMD, R_TRACK
+from .control.controller import O_ALPHA, O_ET, O_FEST, O_LAM, O_SAT, O_UNBOOKED, R_FCMD, R_TRACK
 from .flight import FlightComputer, FlightRecord
 from .geometry import euler_to_rot
 from .mission import Scenario, walls_array
@@ -98,15 +98,27 @@ def complete_truth(r: np.ndarray, ctl) -> np.ndarray:
     return r
 
 
-def series_from_record(rec: FlightRecord, phase_names, tank_enabled, n: int | None = None) -> Series:
-    """The summary's series from the first ``n`` rows (default: all)."""
+def series_from_record(rec: FlightRecord, phase_names, tank_enabled, n: int | None = None,
+                       lam_limits=(0.0, float("inf"))) -> Series:
+    """The summary's series from the first ``n`` rows (default: all);
+    ``lam_limits`` the rotors' thrust limits (N), for saturation."""
     n = rec.n if n is None else min(n, rec.n)
     out, ref, tr = rec.view("out")[:n], rec.view("ref")[:n], rec.view("truth")[:n]
     track = ref[:, R_TRACK] > 0.5
     return Series(t=rec.view("t")[:n], phase=rec.view("phase")[:n], phase_names=list(phase_names),
                   tracking=track, f_cmd=np.where(track, ref[:, R_FCMD], 0.0), f_true=tr[:, TR_FN],
                   f_est=out[:, O_FEST], storage=tr[:, TR_STORAGE], env_energy=tr[:, TR_EENV],
-                  tank=out[:, O_ET], sat=out[:, O_SAT])
+                  tank=out[:, O_ET], sat=out[:, O_SAT], alpha=out[:, O_ALPHA], lam=out[:, O_LAM:O_LAM + 6],
+                  lam_limits=tuple(lam_limits), unbooked=out[:, O_UNBOOKED])
+
+
+def summary_of(rec: FlightRecord, cfg: Config, sc: Scenario, meta: dict, n: int | None = None) -> dict:
+    """The SPEC summary of a recorded flight (the one routine ``hexa sim``,
+    its linked variant and ``hexa log report`` share)."""
+    v = cfg.vehicle
+    series = series_from_record(rec, [p.name for p in sc.phases], cfg.tank.enabled, n=n,
+                                lam_limits=(v.rotor_min_thrust_N, v.rotor_max_thrust_N))
+    return summarize(series, tank_enabled=cfg.tank.enabled, meta=meta, tolerance_J=passivity_tolerance_J(cfg, sc))
 
 
 def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: int | None = None,
@@ -160,6 +172,5 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
     meta = {"scenario": sc.name, "transport": "inproc", "lockstep": not realtime,
             "sim_time_s": n * Ts, "wall_time_s": wall, "real_time_factor": n * Ts / wall if wall > 0 else None,
             "control_rate_hz": fc.controller.rate_hz, "tank_topology": cfg.tank.topology}
-    summary = summarize(series_from_record(rec, [p.name for p in sc.phases], cfg.tank.enabled),
-                        tank_enabled=cfg.tank.enabled, meta=meta)
+    summary = summary_of(rec, cfg, sc, meta)
     return SimResult(summary, rec, cfg, sc)

@@ -27,13 +27,11 @@ import tty
 
 import numpy as np
 
-from flight_logs.summary import summarize
-
 from .app import APP_COMPID, APP_SYSID, AppResult, OffboardApp
 from .config import Config
 from .mavlink.links import FdTransport, MavlinkEndpoint, UdpTransport, load_signing_key, open_serial
 from .mission import Scenario
-from .sim import SimResult, effective_config, run_inproc, series_from_record
+from .sim import SimResult, effective_config, run_inproc, summary_of
 
 TRANSPORTS = ("udp", "serial", "inproc")
 
@@ -141,8 +139,7 @@ def summarize_linked(res: AppResult, app: OffboardApp, ap, cfg: Config, sc: Scen
             "sim_time_s": n * Ts, "wall_time_s": wall, "real_time_factor": n * Ts / wall if wall > 0 else None,
             "control_rate_hz": app.fc.controller.rate_hz, "tank_topology": cfg.tank.topology,
             "setup_wall_s": max(0.0, total_wall - wall)}
-    s = summarize(series_from_record(res.record, [p.name for p in sc.phases], cfg.tank.enabled, n=n),
-                  tank_enabled=cfg.tank.enabled, meta=meta)
+    s = summary_of(res.record, cfg, sc, meta, n=n)
     lat = res.latency_ns[:n] / 1e3
     s["link"] = {"app_status": res.status, "app_message": res.message,
                  "app": res.counters, "plant": [e.counters.as_dict() for e in ap.endpoints],

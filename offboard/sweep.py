@@ -616,13 +616,15 @@ def add_arguments(p) -> None:
 
 def write_json(res: SweepResult, path: str | Path, saved: dict | None = None) -> None:
     from .sweep_report import group_stats
-    from .sweep_verdict import BOX_M, F_BOUND_N, PASSIVE_ABS_J, PASSIVE_REL
+    from flight_logs.summary import NOISE_SIGMAS, PASSIVE_TOL_J
+
+    from .sweep_verdict import BOX_M, F_BOUND_N
     rows = res.rows()
     for r in rows:
         r["saved_as"] = str(saved[r["id"]]) if saved and r["id"] in saved else None
     doc = {"spec": dataclasses.asdict(res.spec), "engine": res.engine, "workers": res.workers,
            "wall_time_s": res.wall_time_s, "runs": len(rows),
-           "thresholds": {"passive_abs_J": PASSIVE_ABS_J, "passive_rel": PASSIVE_REL, "box_m": BOX_M,
+           "thresholds": {"passive_abs_J": PASSIVE_TOL_J, "noise_sigmas": NOISE_SIGMAS, "box_m": BOX_M,
                           "force_bound_N": F_BOUND_N},
            "groups": group_stats(res), "cases": rows}
     Path(path).parent.mkdir(parents=True, exist_ok=True)

@@ -34,7 +34,9 @@ def group_stats(res) -> dict:
             "runs": len(vs),
             "ok": sum(v["ok"] for v in vs),
             "passive": sum(v["passive"] for v in vs),
-            "passive_every_interval": sum(v.get("passive_every_interval", False) for v in vs),
+            "passive_from_t0": sum(v.get("passive_from_t0", False) for v in vs),
+            "contact_lost": sum(v.get("contact_lost", False) for v in vs),
+            "contact_regained": sum(v.get("contact_regained", False) for v in vs),
             "stable": sum(v["stable"] for v in vs),
             "tank_ok": sum(v["tank_ok"] for v in vs),
             "errors": len(vs) - len(good),
@@ -50,20 +52,21 @@ def group_stats(res) -> dict:
 def format_table(res) -> str:
     st = group_stats(res)
     hdr = (f"{'group':<18}{'runs':>6}{'passive':>9}{'stable':>8}{'tank ok':>9}{'all ok':>8}"
-           f"{'max excess J':>14}{'any-interval':>14}{'max gen J':>11}{'|F err| med N':>15}{'p90 N':>8}")
+           f"{'max gen J':>11}{'from t=0':>10}{'max excess J':>14}{'lost/regained':>15}{'|F err| med N':>15}{'p90 N':>8}")
     lines = [f"sweep {res.spec.name}: {len(res.cases)} runs ({res.spec.mode}, scenario {res.spec.scenario}) "
              f"in {res.wall_time_s:.1f} s on {res.engine} x{res.workers} "
              f"({len(res.cases) / max(res.wall_time_s, 1e-9):.1f} runs/s)",
-             "passive: SPEC max_energy_excess_J (from t = 0) within tolerance; any-interval: no generation "
-             "over any [t0, t1] either", "", hdr, "-" * len(hdr)]
+             "passive: no generation above the fixed tolerance over any [t0, t1] (max gen J); "
+             "'from t=0': the weaker SPEC excess from t = 0 within it too", "", hdr, "-" * len(hdr)]
 
     def num(v, fmt):
         return "-" if v is None else fmt.format(v)
     for g, s in st.items():
         tank = num(s["tank_ok"], "{:d}") if g != "no-tank" else "-"
         lines.append(f"{g:<18}{s['runs']:>6}{s['passive']:>9}{s['stable']:>8}{tank:>9}{s['ok']:>8}"
+                     f"{num(s['max_generation_J'], '{:.3g}'):>11}{s['passive_from_t0']:>10}"
                      f"{num(s['max_energy_excess_J'], '{:+.3g}'):>14}"
-                     f"{s['passive_every_interval']:>14}{num(s['max_generation_J'], '{:.3g}'):>11}"
+                     f"{str(s['contact_lost']) + '/' + str(s['contact_regained']):>15}"
                      f"{num(s['median_abs_final_force_error_N'], '{:.3f}'):>15}"
                      f"{num(s['p90_abs_final_force_error_N'], '{:.2f}'):>8}")
     return "\n".join(lines)

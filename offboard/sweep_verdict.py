@@ -4,25 +4,18 @@ controller never reads) and the summary of SPEC.md.
 Four questions, each with a stated bound:
 
 passive
-    ``passivity.max_energy_excess_J <= PASSIVE_ABS_J + PASSIVE_REL * W`` where
-    ``W = int |P_env| dt`` is the energy that crossed the contact port, plus,
-    with a noisy fused state, :func:`noise_booking_bound`.  The
-    excess is ``H_a(t) - H_a(0) - int P_env`` on truth: a passive loop keeps it
-    <= 0, so the bound only has to cover numerical error, not physics:
-    RK4 at 1 kHz conserves energy to ~1e-12 J per step (10^4 steps), the
-    controller books every period from float32 state (ODOMETRY), which over a
-    10 s run leaves a floor of ~1e-6 J (measured: 1.2e-6 J on contact-10s), and
-    the summary's own PASSIVE label uses 1 mJ.  1 mJ is ~10^3 times that floor
-    and ~10^-3 of the 1 J that an active loop typically injects (6 J on
-    paper-sim without tank).  The relative term (1e-6 of the port throughput)
-    covers the integration error of int P_env on stiff walls, where the force
-    changes by k*v*h per physics step; it is 0.1 mJ for 100 J of throughput.
-
-passive_every_interval (reported beside it)
-    the same bound on the largest rise of that excess over *any* interval
-    [t0, t1] (:func:`max_generation`).  Passivity is a statement about every
-    interval; measured from t = 0 only, the energy the approach dissipated
-    (~0.4 J on contact-10s) is a margin that hides later generation.
+    ``passivity.max_generation_J <= passivity.tolerance_J`` of the summary
+    (flight_logs/summary.py): the largest rise of the excess
+    ``H_a(t) - H_a(0) - int P_env`` (truth) over *any* interval [t0, t1]
+    (not only from t = 0, where what the approach dissipated, ~0.4 J on
+    contact-10s, is a margin that hides later generation), against a fixed
+    tolerance that never depends on the flight's output: 1 mJ with an exact
+    state (the numerical floor is ~1e-6 J: float32 ODOMETRY, RK4 at 1 kHz),
+    plus, with a noisy fused state, the booking-error bound of
+    :func:`flight_logs.summary.passivity_tolerance_J` (5 sigma at each end
+    of the interval of the tank's displacement error times the mission's
+    largest force).  The excess from t = 0 is reported beside it
+    (``max_energy_excess_J``), not judged.
 
 stable (bounded, not diverging)
     every truth sample finite; the CoM inside a box of +-BOX_M around the
@@ -48,14 +41,12 @@ import math
 
 import numpy as np
 
-from flight_logs.summary import energy_excess
+from flight_logs.summary import CONTACT_N, contact_events, energy_excess, max_generation
 
 from .airframe import allocation_matrix
 from .control.controller import O_ET, O_LAM, O_SAT, O_WC, O_WTR, R_FCMD, R_TRACK
 from .sim import TR_EENV, TR_FN, TR_PENV, TR_POS, TR_QUAT, TR_STORAGE, TR_VEL, SimResult
 
-PASSIVE_ABS_J = 1e-3      # J
-PASSIVE_REL = 1e-6        # of int |P_env| dt
 BOX_M = 2.0               # m, half-size of the box around the contact point
 GROUND_CLEARANCE_M = 0.2  # m, CoM above the ground plane (feet are 0.12 m below it)
 # Contact force bounds.  Settled: 6 rotors at 16 N push with at most 96 N
@@ -73,41 +64,11 @@ FINAL_WINDOW_S = 1.0      # s
 TANK_EPS_J = 1e-9
 
 
-def noise_booking_bound(cfg, out: np.ndarray) -> float:
-    """J: what a noisy fused state can make the tank mis-book.  The tank books
-    each period with the *measured* displacement, so its error is the port
-    wrench times the displacement error; a fused pose error is bounded (it
-    does not accumulate), so the booking error is bounded by
-    |F_port| (|dp| + |r_tip| |dtheta|) with the pose error swing taken as
-    2 x 3 sigma per axis (sqrt 3 over three axes).  0 for a perfect state."""
-    sen = cfg.sensor
-    if not sen.enabled:
-        return 0.0
-    f_port = float(np.max(np.linalg.norm(out[:, O_WTR + 3:O_WTR + 6], axis=1))) if len(out) else 0.0
-    r_tip = float(np.linalg.norm(cfg.vehicle.tool_offset_m))
-    swing = 2.0 * 3.0 * math.sqrt(3.0) * (sen.pos_noise_m + r_tip * sen.att_noise_rad)
-    return f_port * swing
-
-
 def _quat_down_z(q: np.ndarray) -> np.ndarray:
     """R[2, 2] (body down axis . NED down) for quaternions (w, x, y, z)."""
     w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
     n = w * w + x * x + y * y + z * z
     return 1.0 - 2.0 * (x * x + y * y) / n
-
-
-def max_generation(ex: np.ndarray) -> tuple[float, int, int]:
-    """Largest rise of the energy excess over any interval [t0, t1] (J) and
-    where: a passive loop cannot generate energy over *any* interval, not
-    only from t = 0 (where what the approach dissipated is a margin that
-    hides later generation)."""
-    if ex.size == 0 or not np.all(np.isfinite(ex)):
-        return math.inf, 0, 0
-    low = np.minimum.accumulate(ex)
-    rise = ex - low
-    i1 = int(np.argmax(rise))
-    i0 = int(np.argmin(ex[:i1 + 1]))
-    return float(rise[i1]), i0, i1
 
 
 def allocation_deficit(cfg, out: np.ndarray) -> np.ndarray:
@@ -158,11 +119,11 @@ def judge(res: SimResult) -> dict:
 
     pa = res.summary["passivity"]
     throughput = float(np.sum(np.abs(tr[:, TR_PENV])) * Ts)
-    tol = PASSIVE_ABS_J + PASSIVE_REL * throughput + noise_booking_bound(cfg, out)
+    tol = float(pa["tolerance_J"])
     excess = float(pa["max_energy_excess_J"])
-    passive = bool(np.isfinite(excess) and excess <= tol)
     gen, g0, g1 = max_generation(energy_excess(tr[:, TR_STORAGE], tr[:, TR_EENV]))
-    passive_strict = bool(np.isfinite(gen) and gen <= tol)
+    passive = bool(np.isfinite(gen) and gen <= tol)
+    made, lost, regained = contact_events(t, tr[:, TR_FN])
 
     E = out[:, O_ET]
     tank_on = bool(cfg.tank.enabled)
@@ -180,7 +141,10 @@ def judge(res: SimResult) -> dict:
         "stable": stable,
         "tank_ok": tank_ok,
         "checks": checks,
-        "passive_every_interval": passive_strict,
+        "passive_from_t0": bool(np.isfinite(excess) and excess <= tol),
+        "contact_made": made,
+        "contact_lost": lost,
+        "contact_regained": regained,
         "max_energy_excess_J": excess,
         "max_generation_J": gen,
         "max_generation_t0_s": float(t[g0]),
@@ -209,7 +173,8 @@ def failed_checks(v: dict) -> list[str]:
     """Short names of what failed, for tables and file headers."""
     out = []
     if not v["passive"]:
-        out.append(f"active (excess {v['max_energy_excess_J']:.3g} J > {v['passive_tol_J']:.3g} J)")
+        out.append(f"active (generation {v['max_generation_J']:.3g} J over "
+                   f"{v['max_generation_t0_s']:.2f}-{v['max_generation_t1_s']:.2f} s > {v['passive_tol_J']:.3g} J)")
     if not v["stable"]:
         out.append("unstable: " + ", ".join(k for k, ok in v["checks"].items() if not ok))
     if not v["tank_ok"]:

@@ -33,13 +33,14 @@ def test_without_tracking_the_impedance_alone_only_preloads_the_wall():
 @pytest.mark.parametrize("rate", [100, 250])
 def test_with_the_tank_paper_sim_is_passive_at_100_and_250_Hz(rate):
     r = fly([f"controller.rate_hz={rate}"])
-    assert r.summary["passivity"]["max_energy_excess_J"] <= 1e-3
-    assert r.summary["passivity"]["active_generation_s"] < 0.1
+    assert r.summary["passivity"]["max_generation_J"] <= 1e-3      # over any interval
+    assert r.summary["passivity"]["active_generation_s"] == 0.0
 
 
 def test_without_the_tank_active_generation_appears_in_the_sinusoid_phase():
     r = fly(["tank.enabled=false"])
-    assert r.summary["passivity"]["max_energy_excess_J"] > 0.1
+    assert r.summary["passivity"]["max_generation_J"] > 0.1
+    assert not r.summary["passivity"]["passive"]
     t = r.record.view("t")
     tr = r.record.view("truth")
     ex = energy_excess(tr[:, TR_STORAGE], tr[:, TR_EENV])
@@ -50,7 +51,7 @@ def test_without_the_tank_active_generation_appears_in_the_sinusoid_phase():
 def test_paper_topology_is_passive_too_but_moves_much_more_energy_through_the_tank():
     wo = fly([])
     pa = fly(['tank.topology="paper"'])
-    assert pa.summary["passivity"]["max_energy_excess_J"] <= 1e-3
+    assert pa.summary["passivity"]["max_generation_J"] <= 1e-3
     swing = lambda r: r.summary["tank"]["max_J"] - r.summary["tank"]["min_J"]  # noqa: E731
     assert swing(pa) > 5 * swing(wo)
 
@@ -73,7 +74,7 @@ def test_tank_stays_within_its_bounds_in_discrete_time_in_hostile_scenarios(case
     assert E.min() >= 5.0 - 1e-9 and E.max() <= 40.0 + 1e-9
     # saturation may leave energy the tank could not pay (reported, never hidden);
     # the flight stays passive by the plant's truth
-    assert r.summary["passivity"]["max_energy_excess_J"] <= 1e-3
+    assert r.summary["passivity"]["max_generation_J"] <= 1e-3
 
 
 def test_paper_experiment_tracks_the_force_steps_with_a_noisy_100_Hz_state():

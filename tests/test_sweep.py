@@ -97,12 +97,10 @@ def test_every_variation_of_the_issue_is_in_the_sweep(sweep):
 def test_with_tank_every_run_is_passive(sweep):
     runs = _tank_runs(sweep)
     assert len(runs) >= 400
+    # passive = no generation above the fixed 1 mJ over ANY interval [t0, t1]
     bad = [_describe(c, v) for c, v in runs if not v["passive"]]
     assert not bad, "\n".join(bad)
-    # and over every interval, wherever the rotors kept their authority (an
-    # unstable run ends saturated at E^-, where the tank cannot book: below)
-    bad = [_describe(c, v) for c, v in runs if v["stable"] and not v["passive_every_interval"]]
-    assert not bad, "\n".join(bad)
+    assert all(v["passive_tol_J"] == 1e-3 for c, v in runs)        # exact state: the fixed tolerance
 
 
 def test_with_tank_the_tank_stays_within_its_bounds(sweep):
@@ -129,7 +127,7 @@ def test_with_tank_runs_with_state_noise_and_latency_are_passive_and_stable():
                                                   for q in base.params if q.name in SENSOR + ("wall_stiffness_N_m",)))
     res = run_sweep(spec, progress=False)
     bad = [_describe(c, v) for c, v in zip(res.cases, res.verdicts)
-           if not (v["passive"] and v["passive_every_interval"] and v["stable"])]
+           if not (v["passive"] and v["stable"])]
     assert not bad, "\n".join(bad)
 
 
@@ -145,7 +143,7 @@ def test_a_saved_failing_case_reproduces_its_verdict_alone(sweep, tmp_path):
         path = save_case(c, v, tmp_path, sweep.spec)
         assert load_scenario(str(path)) == c.scenario               # the file IS the run
         again = rerun_case(path)
-        for key in ("ok", "passive", "passive_every_interval", "stable", "tank_ok", "checks"):
+        for key in ("ok", "passive", "passive_from_t0", "stable", "tank_ok", "checks"):
             assert again[key] == v[key], key
         for key in ("max_energy_excess_J", "max_generation_J", "peak_force_N", "final_force_error_N", "tank_min_J"):
             assert again[key] == v[key], key                         # bit for bit
@@ -163,7 +161,7 @@ def test_dask_and_local_runs_of_the_same_sweep_give_identical_verdicts(sweep):
     assert len(res.verdicts) == len(cases) >= 20
     for c, v in zip(res.cases, res.verdicts):
         ref = local[c.id]
-        for key in ("ok", "passive", "passive_every_interval", "stable", "tank_ok", "checks",
+        for key in ("ok", "passive", "passive_from_t0", "stable", "tank_ok", "checks",
                     "max_energy_excess_J", "max_generation_J", "final_force_error_N"):
             assert v[key] == ref[key], (c.id, key)
 
