@@ -96,7 +96,7 @@ def read_flight(path: str | os.PathLike) -> LoggedFlight:
     from offboard.config import ConfigError, config_from_dict
     from offboard.flight import FlightRecord
     from offboard.mission import _build_scenario
-    from offboard.sim import TR_SIZE
+    from sitl.world import TR_SIZE
 
     p = os.fspath(path)
     u = open_ulog(p)
@@ -195,7 +195,7 @@ def summary_from_log(flight: LoggedFlight) -> dict:
     ``hexa sim`` (:func:`flight_logs.summary.summarize`).  Without simulation
     truth (a real flight) the passivity figures are None: they need the
     power the environment delivered."""
-    from offboard.sim import summary_of
+    from sitl.world import summary_of
 
     cfg, info = flight.cfg, flight.info
     Ts = 1.0 / flight.rate_hz

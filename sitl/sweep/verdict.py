@@ -41,11 +41,12 @@ import math
 
 import numpy as np
 
-from flight_logs.summary import CONTACT_N, contact_events, energy_excess, max_generation
+from flight_logs.summary import contact_events, energy_excess, max_generation
 
-from .airframe import allocation_matrix
-from .control.controller import O_ET, O_LAM, O_SAT, O_WC, O_WTR, R_FCMD, R_TRACK
-from .sim import TR_EENV, TR_FN, TR_PENV, TR_POS, TR_QUAT, TR_STORAGE, TR_VEL, SimResult
+from offboard.airframe import allocation_matrix
+from offboard.control.controller import O_ET, O_LAM, O_SAT, O_WC, O_WTR, R_FCMD, R_TRACK
+from sitl.world import TR_EENV, TR_FN, TR_PENV, TR_POS, TR_QUAT, TR_STORAGE, TR_VEL
+from sitl.inproc import SimResult
 
 BOX_M = 2.0               # m, half-size of the box around the contact point
 GROUND_CLEARANCE_M = 0.2  # m, CoM above the ground plane (feet are 0.12 m below it)
