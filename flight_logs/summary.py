@@ -114,7 +114,7 @@ def active_generation(excess, tolerance_J: float = PASSIVE_TOL_J) -> np.ndarray:
         return ~(generation(ex) <= tolerance_J)
 
 
-CONTACT_N = 0.5               # N, true normal force that counts as contact
+CONTACT_N = 0.2               # N, true normal force that counts as contact
 CONTACT_GAP_S = 0.2           # s, contact counts as lost after this long without force
 
 

@@ -126,6 +126,7 @@ class TrackingConfig:
     tare_time_constant_s: float = _f(1.0, "s", "in phases marked tare = true (tool free, vehicle at rest) the estimate's bias is learnt with this time constant and removed", positive)
     max_push_speed_m_s: float = _f(0.3, "m/s", "moving faster than this along the pushing direction means the contact is lost", positive)
     contact_drop_rate_N_s: float = _f(100.0, "N/s", "the estimated normal force falling faster than this means the surface went away", positive)
+    contact_supervisor: bool = _f(True, "", "contact supervisor: pause tracking when the estimate shows the contact gone (below contact_threshold_N, falling faster than contact_drop_rate_N_s, or moving faster than max_push_speed_m_s along the push); off: only the tank bounds what the tracking port delivers")
     contact_threshold_N: float = _f(0.3, "N", "estimated normal force below which tracking pauses (contact lost); resumes above twice it", positive)
 
 
@@ -153,7 +154,7 @@ class SensorConfig:
     gyro_noise_rad_s: float = _f(0.004, "rad/s", "angular rate error std", non_negative)
     correlation_time_s: float = _f(0.05, "s", "errors are first-order Gauss-Markov (a fused estimate is filtered)", positive)
     pos_bias_m: list = _fl([0.0, 0.0, 0.0], "m", "constant position bias, NED", length(3))
-    latency_s: float = _f(0.0, "s", "age of the state when the controller reads it", non_negative)
+    latency_s: float = _f(0.0, "s", "age of the state when the controller reads it (the model delays by whole control periods: rounded to the nearest)", non_negative)
     rate_hz: float = _f(0.0, "Hz", "fused-state stream rate (0: every control period); between updates the last estimate is held", non_negative)
 
 

@@ -46,12 +46,12 @@ PARAMS = {
     "wall_speed_m_s": ParamDoc("m/s", "wall velocity along the pushing direction (+ recedes, - advances)", 0.0),
     "wall_slide_m_s": ParamDoc("m/s", "wall velocity in its plane, horizontal (drags the tool through friction)", 0.0),
     "contact_loss_at_s": ParamDoc("s", "wall 0 vanishes at this time (contact lost) ...", None),
-    "contact_regain_depth_m": ParamDoc("m", "... wall 1, this far behind it, is there from then on (contact regained)", 0.1),
+    "contact_regain_depth_m": ParamDoc("m", "... wall 1, this far behind it, is there from then on (contact regained within ~3.5 cm)", 0.02),
     "force_N": ParamDoc("N", "commanded normal force of every tracking phase (beyond the rotors: > ~20 N)", None),
     "mass_error": ParamDoc("1", "true mass = model mass * (1 + this)", 0.0),
     "inertia_error": ParamDoc("1", "true inertia = model inertia * (1 + this)", 0.0),
     "sensor_noise_scale": ParamDoc("1", "fused-state noise std = the sensor.* defaults * this", 0.0),
-    "sensor_latency_s": ParamDoc("s", "age of the state the controller reads", 0.0),
+    "sensor_latency_s": ParamDoc("s", "age of the state the controller reads (whole control periods: sample multiples of the period)", 0.0),
 }
 
 
