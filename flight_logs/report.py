@@ -48,8 +48,10 @@ def compare_summaries(recomputed: dict, recorded: dict, rel: float = 1e-9) -> li
                 walk(x, y, f"{path}[{i}]")
         elif isinstance(a, (int, float)) and isinstance(b, (int, float)) and not isinstance(a, bool):
             fa, fb = float(a), float(b)
+            # the physical port energy integrates truth the log keeps in float32
+            r, eps = (1e-5, 1e-6) if path.startswith("physical.") else (rel, 0.0)
             if not (fa == fb or (math.isnan(fa) and math.isnan(fb))
-                    or abs(fa - fb) <= rel * max(abs(fa), abs(fb))):
+                    or abs(fa - fb) <= r * max(abs(fa), abs(fb)) + eps):
                 out.append(f"{path}: {fa!r} from the log, {fb!r} in the flight's summary")
         elif a != b:
             out.append(f"{path}: {a!r} from the log, {b!r} in the flight's summary")

@@ -8,9 +8,11 @@ import numpy as np
 
 from flight_logs.summary import Series, passivity_tolerance_J, summarize
 from offboard.config import Config, VehicleConfig, build, deep_merge, to_dict
-from offboard.control.controller import O_ALPHA, O_ET, O_FEST, O_LAM, O_SAT, O_UNBOOKED, R_FCMD, R_TRACK
+from offboard.airframe import allocation_matrix, rotor_lag
+from offboard.control.controller import (O_ALPHA, O_D1, O_E1, O_ET, O_FEST, O_LAM, O_SAT, O_UNBOOKED, O_WC, O_WTR,
+                                        R_FCMD, R_TRACK)
 from offboard.flight import FlightComputer, FlightRecord
-from offboard.geometry import euler_to_rot
+from offboard.geometry import euler_to_rot, quat_to_rot
 from offboard.mission import Scenario
 from sitl.loop import (TR_EENV, TR_FN, TR_HSPR, TR_KE, TR_LAM, TR_PENV, TR_POS, TR_QUAT,  # noqa: F401
                        TR_SIZE, TR_STORAGE, TR_VEL, TR_W, controller_truth_into, plant_truth_into)
@@ -126,12 +128,72 @@ def series_from_record(rec: FlightRecord, phase_names, tank_enabled, n: int | No
                   lam_limits=tuple(lam_limits), unbooked=out[:, O_UNBOOKED])
 
 
+def port_energy_from_truth(rec: FlightRecord, M_plant: np.ndarray, tau_motor_s: float,
+                           n: int | None = None) -> np.ndarray:
+    """J, per row: the energy the controller's active ports delivered to the
+    physical world so far -- the wrench the TRUE rotors delivered beyond the
+    passive impedance law (M lambda_true - (W_c - W_tr): tracking, and
+    saturation/lag residuals) dotted with the TRUE body twist, integrated.
+
+    Period k (rows k -> k+1) holds the impedance law and the rotor command;
+    the true rotors follow it with their first-order lag, so the command and
+    the exact mean thrust over the period follow from the true thrusts at
+    its two ends; the twist is the trapezoid of the true twists.  Row k has
+    the energy of periods 0 .. k-1, as the tank's booking at step k."""
+    n = rec.n if n is None else min(n, rec.n)
+    out = rec.view("out")[:n]
+    tr = rec.view("truth")[:n]
+    t = rec.view("t")[:n]
+    work = np.zeros(n)
+    if n < 2:
+        return work
+    Ts = float(t[1] - t[0])
+    R = np.array([quat_to_rot(q) for q in tr[:, TR_QUAT:TR_QUAT + 4]])
+    T = np.concatenate([tr[:, TR_W:TR_W + 3], np.einsum("nji,nj->ni", R, tr[:, TR_VEL:TR_VEL + 3])], axis=1)
+    lam = tr[:, TR_LAM:TR_LAM + 6]
+    c, k = rotor_lag(tau_motor_s, Ts)
+    if c > 0.0:
+        u = (lam[1:] - c * lam[:-1]) / (1.0 - c)       # the held command the lag followed
+        mean = u + (lam[:-1] - u) * k
+    else:
+        mean = lam[1:]
+    delivered = mean @ M_plant.T
+    impedance = out[:-1, O_WC:O_WC + 6] - out[:-1, O_WTR:O_WTR + 6]
+    p = np.sum((delivered - impedance) * 0.5 * (T[:-1] + T[1:]), axis=1) * Ts
+    work[1:] = np.cumsum(p)
+    return work
+
+
+def tank_budget(rec: FlightRecord, cfg: Config, n: int | None = None) -> np.ndarray:
+    """J, per row: what the tank lets the physical port deliver so far,
+    E_t(0) - E^- + credited, where credited is everything the tank received
+    other than from that port: eta of the damper's dissipation (beta: not
+    above E^+), in the paper topology the observer's net flow, minus
+    command-frame moves -- from the tank's balance E_t(k) = E_t(0) - booked
+    + credited + unbooked (energy it could not pay is NOT budget).  Without
+    the tank: what it would have been credited, eta_1 of the damper's
+    dissipation (no E^+ cap: a generous budget)."""
+    n = rec.n if n is None else min(n, rec.n)
+    out = rec.view("out")[:n]
+    tk = cfg.tank
+    if tk.enabled:
+        credited = (out[:, O_ET] - tk.initial_J) + np.cumsum(out[:, O_E1]) - out[:, O_UNBOOKED]
+    else:
+        d = out[:, O_D1]
+        credited = np.cumsum(np.where(d > 0.0, tk.eta1 * d, d))
+    return tk.initial_J - tk.min_J + credited
+
+
 def summary_of(rec: FlightRecord, cfg: Config, sc: Scenario, meta: dict, n: int | None = None) -> dict:
     """The SPEC summary of a recorded flight (the one routine ``hexa sim``,
     its linked variant and ``hexa log report`` share)."""
     v = cfg.vehicle
     series = series_from_record(rec, [p.name for p in sc.phases], cfg.tank.enabled, n=n,
                                 lam_limits=(v.rotor_min_thrust_N, v.rotor_max_thrust_N))
+    pv = plant_vehicle(cfg, sc)
+    M = allocation_matrix(np.radians(pv.tilt_deg), pv.arm_length_m, pv.drag_ratio_m, np.asarray(pv.spin, float))
+    series.port_work = port_energy_from_truth(rec, M, pv.motor_time_constant_s, n)
+    series.tank_budget = tank_budget(rec, cfg, n)
     return summarize(series, tank_enabled=cfg.tank.enabled, meta=meta, tolerance_J=passivity_tolerance_J(cfg, sc))
 
 
