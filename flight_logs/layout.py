@@ -58,11 +58,14 @@ class TopicSpec:
         return [(f.ulog_type, f.name) for f in self.fields]
 
 
-def _wrench(prefix: str, col: int, what: str) -> tuple[Field, Field]:
-    return (Field("float", f"{prefix}_torque", "out", col, 3, "N m", f"{what}, torque, body FRD"),
-            Field("float", f"{prefix}_force", "out", col + 3, 3, "N", f"{what}, force, body FRD"))
+def _wrench(prefix: str, col: int, what: str, typ: str = "float") -> tuple[Field, Field]:
+    return (Field(typ, f"{prefix}_torque", "out", col, 3, "N m", f"{what}, torque, body FRD"),
+            Field(typ, f"{prefix}_force", "out", col + 3, 3, "N", f"{what}, force, body FRD"))
 
 
+# Doubles wherever the summary reads a column (it is recomputed from the log
+# and must agree exactly): the physical port energy integrates the true
+# state and rotor thrusts, the commanded and tracking wrenches and E1/D1.
 ROW_TOPICS: tuple[TopicSpec, ...] = (
     TopicSpec("state", "the fused state the controller read (x)", (
         Field("double", "t_s", "t", 0, 1, "s", "flight time of the control period (timestamp in s, exact)"),
@@ -81,10 +84,10 @@ ROW_TOPICS: tuple[TopicSpec, ...] = (
         Field("double", "command_rotation", "ref", C.R_RC, 9, "1", "desired command frame C attitude, row-major"),
     )),
     TopicSpec("controller_wrench", "the impedance law (16), tracking (22) and eq. (27)", (
-        *_wrench("command", C.O_WC, "commanded control wrench W_c, eq. (27)"),
+        *_wrench("command", C.O_WC, "commanded control wrench W_c, eq. (27)", "double"),
         *_wrench("spring", C.O_WSPR, "spring wrench on the body, eq. (16)"),
         *_wrench("damper", C.O_WDMP, "damper wrench, eq. (15)"),
-        *_wrench("tracking", C.O_WTR, "wrench tracking, after the tank gate, eq. (38)"),
+        *_wrench("tracking", C.O_WTR, "wrench tracking, after the tank gate, eq. (38)", "double"),
         Field("float", "force_error_N", "out", C.O_FERR, 1, "N", "f_cmd - f_est"),
         Field("float", "integrator_N", "out", C.O_INTEG, 1, "N", "PI integrator output"),
         Field("float", "tracking_scale", "out", C.O_TRSCALE, 1, "1", "share of the tracking wrench the rotors could take (1: all)"),
@@ -102,8 +105,8 @@ ROW_TOPICS: tuple[TopicSpec, ...] = (
         Field("double", "energy_J", "out", C.O_ET, 1, "J", "tank energy E_t"),
         Field("uint8_t", "alpha", "out", C.O_ALPHA, 1, "", "alpha of eq. (36): 1 port open"),
         Field("uint8_t", "beta", "out", C.O_BETA, 1, "", "beta of eq. (35): 1 tank accepts energy"),
-        Field("float", "d1_J", "out", C.O_D1, 1, "J", "damper dissipation over the last period (D1)"),
-        Field("float", "port_energy_J", "out", C.O_E1, 1, "J", "energy the tracking port drew (E1, incl. saturation/lag residual)"),
+        Field("double", "d1_J", "out", C.O_D1, 1, "J", "damper dissipation over the last period (D1)"),
+        Field("double", "port_energy_J", "out", C.O_E1, 1, "J", "energy the tracking port drew (E1, incl. saturation/lag residual)"),
         Field("float", "reference_move_J", "out", C.O_HREF, 1, "J", "energy paid for command-frame moves"),
         Field("uint8_t", "reference_held", "out", C.O_REFHELD, 1, "", "1: the tank could not pay a command-frame move"),
         Field("float", "h_cl_J", "out", C.O_HCL, 1, "J", "H_cl, eq. (17), measured state"),
@@ -116,10 +119,10 @@ ROW_TOPICS: tuple[TopicSpec, ...] = (
         Field("uint8_t", "saturation", "out", C.O_SAT, 1, "", "bitmask of rotors held at a thrust limit (bit i: rotor i+1)"),
     )),
     TopicSpec("sim_truth_state", "SIMULATION TRUTH: the plant's true state", (
-        Field("float", "position", "truth", TR_POS, 3, "m", "true CoM position, NED"),
-        Field("float", "q", "truth", TR_QUAT, 4, "1", "true attitude w, x, y, z"),
-        Field("float", "velocity", "truth", TR_VEL, 3, "m/s", "true velocity, NED"),
-        Field("float", "angular_velocity", "truth", TR_W, 3, "rad/s", "true angular velocity, FRD"),
+        Field("double", "position", "truth", TR_POS, 3, "m", "true CoM position, NED"),
+        Field("double", "q", "truth", TR_QUAT, 4, "1", "true attitude w, x, y, z"),
+        Field("double", "velocity", "truth", TR_VEL, 3, "m/s", "true velocity, NED"),
+        Field("double", "angular_velocity", "truth", TR_W, 3, "rad/s", "true angular velocity, FRD"),
     ), truth=True),
     TopicSpec("sim_truth_contact", "SIMULATION TRUTH: contact and environment port", (
         Field("double", "normal_force_N", "truth", TR_FN, 1, "N", "true wall normal force along the contact normal"),
@@ -132,7 +135,7 @@ ROW_TOPICS: tuple[TopicSpec, ...] = (
         Field("double", "storage_J", "truth", TR_STORAGE, 1, "J", "H_a of eq. (39) for the topology in use"),
     ), truth=True),
     TopicSpec("sim_truth_rotors", "SIMULATION TRUTH: delivered rotor thrusts", (
-        Field("float", "thrust_N", "truth", TR_LAM, 6, "N", "true rotor thrusts (after the motor lag)"),
+        Field("double", "thrust_N", "truth", TR_LAM, 6, "N", "true rotor thrusts (after the motor lag)"),
     ), truth=True),
 )
 

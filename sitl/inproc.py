@@ -18,6 +18,7 @@ from offboard.config import Config
 from offboard.flight import FlightComputer, FlightRecord
 from offboard.mission import Scenario, effective_config
 from sitl.loop import fly_periods
+from sitl.verdict import flight_verdict
 from sitl.world import TruthProbe, make_plant, summary_of, truth_record
 
 
@@ -83,4 +84,5 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
             "sim_time_s": n * Ts, "wall_time_s": wall, "real_time_factor": n * Ts / wall if wall > 0 else None,
             "control_rate_hz": fc.controller.rate_hz, "tank_topology": cfg.tank.topology}
     summary = summary_of(rec, cfg, sc, meta)
+    summary.update(flight_verdict(cfg, sc, rec, n))
     return SimResult(summary, rec, cfg, sc)
