@@ -120,7 +120,7 @@ def active_generation(excess, tolerance_J: float = PASSIVE_TOL_J) -> np.ndarray:
 
 
 CONTACT_N = 0.2               # N, true normal force that counts as contact
-CONTACT_GAP_S = 0.2           # s, contact counts as lost after this long without force
+CONTACT_GAP_S = 0.05          # s, contact counts as lost after this long without force
 
 
 def contact_events(t, f_true) -> tuple[bool, bool, bool]:

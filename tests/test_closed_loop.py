@@ -8,7 +8,7 @@ from offboard.control.controller import O_ET
 from offboard.mission import load_scenario
 from sitl.world import TR_EENV, TR_FN, TR_STORAGE
 from sitl.inproc import run_inproc
-from flight_logs.summary import energy_excess
+from flight_logs.summary import contact_events, energy_excess
 
 
 def fly(sets=(), scenario="paper-sim"):
@@ -57,24 +57,30 @@ def test_paper_topology_is_passive_too_but_moves_much_more_energy_through_the_ta
     assert swing(pa) > 5 * swing(wo)
 
 
+# (scenario, sets, contact events from truth: made, lost, regained)
 HOSTILE = {
-    "20 N into a very soft wall": ["scenario.walls.0.stiffness_N_m=100", "scenario.phases.regulate.force_N=20",
-                                   "scenario.phases.sinusoid.force_N=20"],
-    "a wall that recedes": ["scenario.walls.0.velocity_m_s=[0.03, 0.0, 0.0]"],
-    "contact lost mid-regulation": ["scenario.walls.0.t_off_s=10.0"],
-    "contact lost and regained": ["scenario.walls.0.t_off_s=10.0", "scenario.phases.sinusoid.force_N=4"],
+    "20 N into a very soft wall": ("paper-sim", ["scenario.walls.0.stiffness_N_m=100", "scenario.phases.regulate.force_N=20",
+                                                 "scenario.phases.sinusoid.force_N=20"], (True, False, False)),
+    "a wall that recedes under the push": ("tank-receding-wall", [], (True, False, False)),
+    "contact lost mid-regulation": ("paper-sim", ["scenario.walls.0.t_off_s=10.0"], (True, True, False)),
+    "contact lost and regained": ("tank-contact-loss", ["scenario.config.tracking.contact_supervisor=true"], (True, True, True)),
+    "contact lost and regained, no supervisor": ("tank-contact-loss", [], (True, True, True)),
 }
 
 
 @pytest.mark.parametrize("topology", ["wrench-only", "paper"])
 @pytest.mark.parametrize("case", list(HOSTILE))
 def test_tank_stays_within_its_bounds_in_discrete_time_in_hostile_scenarios(case, topology):
-    sets = HOSTILE[case] + [f'tank.topology="{topology}"', "tank.initial_J=20", "tank.max_J=40"]
-    r = fly(sets)
+    scenario, sets, events = HOSTILE[case]
+    sets = sets + [f'tank.topology="{topology}"', "scenario.config.tank.initial_J=20", "scenario.config.tank.min_J=5",
+                   "scenario.config.tank.max_J=40", "scenario.config.tank.hysteresis_J=0.5"]
+    r = fly(sets, scenario)
+    # the hostile thing really happened (truth): touched, lost, regained
+    assert contact_events(r.record.view("t"), r.record.view("truth")[:, TR_FN]) == events
     E = r.record.view("out")[:, O_ET]
     assert E.min() >= 5.0 - 1e-9 and E.max() <= 40.0 + 1e-9
     # saturation may leave energy the tank could not pay (reported, never hidden);
-    # the flight stays passive by the plant's truth
+    # the flight stays passive by the plant's truth, over every interval
     assert r.summary["passivity"]["max_generation_J"] <= 1e-3
 
 
