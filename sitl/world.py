@@ -12,7 +12,7 @@ from offboard.airframe import allocation_matrix, rotor_lag
 from offboard.control.controller import (O_ALPHA, O_D1, O_E1, O_ET, O_FEST, O_LAM, O_SAT, O_UNBOOKED, O_WC, O_WTR,
                                         R_FCMD, R_TRACK)
 from offboard.flight import FlightComputer, FlightRecord
-from offboard.geometry import euler_to_rot, quat_to_rot
+from offboard.geometry import euler_to_rot
 from offboard.mission import Scenario
 from sitl.loop import (TR_EENV, TR_FN, TR_HSPR, TR_KE, TR_LAM, TR_PENV, TR_POS, TR_QUAT,  # noqa: F401
                        TR_SIZE, TR_STORAGE, TR_VEL, TR_W, controller_truth_into, plant_truth_into)
@@ -128,6 +128,15 @@ def series_from_record(rec: FlightRecord, phase_names, tank_enabled, n: int | No
                   lam_limits=tuple(lam_limits), unbooked=out[:, O_UNBOOKED])
 
 
+def _quats_to_rots(q: np.ndarray) -> np.ndarray:
+    """(n, 4) quaternions w, x, y, z (normalised here) -> (n, 3, 3) rotations."""
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    w, x, y, z = q.T
+    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+
+
 def port_energy_from_truth(rec: FlightRecord, M_plant: np.ndarray, tau_motor_s: float,
                            n: int | None = None) -> np.ndarray:
     """J, per row: the energy the controller's active ports delivered to the
@@ -148,7 +157,7 @@ def port_energy_from_truth(rec: FlightRecord, M_plant: np.ndarray, tau_motor_s: 
     if n < 2:
         return work
     Ts = float(t[1] - t[0])
-    R = np.array([quat_to_rot(q) for q in tr[:, TR_QUAT:TR_QUAT + 4]])
+    R = _quats_to_rots(tr[:, TR_QUAT:TR_QUAT + 4])
     T = np.concatenate([tr[:, TR_W:TR_W + 3], np.einsum("nji,nj->ni", R, tr[:, TR_VEL:TR_VEL + 3])], axis=1)
     lam = tr[:, TR_LAM:TR_LAM + 6]
     c, k = rotor_lag(tau_motor_s, Ts)

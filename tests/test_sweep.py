@@ -123,6 +123,22 @@ def test_without_tank_the_sweep_finds_active_generation(sweep):
     assert max(v["max_energy_excess_J"] for v in active) > 1.0      # joules, not integration noise
 
 
+def test_contact_loss_variations_really_lose_and_mostly_regain_contact_by_truth(sweep):
+    runs = [(c, v) for c, v in _tank_runs(sweep) if c.values.get("contact_loss_at_s") is not None]
+    assert len(runs) >= 60
+    lost = [v for c, v in runs if v["contact_made"] and v["contact_lost"]]
+    regained = [v for v in lost if v["contact_regained"]]
+    assert len(lost) >= 0.7 * len(runs)
+    assert len(regained) >= 0.7 * len(lost)          # was 10 of 40 with the surface up to 0.3 m behind
+
+
+def test_latency_is_sampled_in_whole_control_periods():
+    spec = load_spec("passivity")
+    lat = next(q for q in spec.params if q.name == "sensor_latency_s")
+    Ts = 1.0 / 250.0                                   # contact-10s's rate
+    assert lat.dist == "choice" and all(abs(v / Ts - round(v / Ts)) < 1e-9 and v > 0 for v in lat.values)
+
+
 def test_with_tank_runs_with_state_noise_and_latency_are_passive_and_stable():
     base = load_spec("passivity", samples=40, seed=11, groups=["tank:wrench-only"])
     spec = dataclasses.replace(base, params=tuple(q if q.name not in SENSOR else dataclasses.replace(q, p=1.0)
