@@ -436,7 +436,8 @@ class OffboardApp:
                 raise Refused("aborted by the operator before connecting")
             left = t_end - time.monotonic()
             if left <= 0:
-                raise Refused(f"no autopilot heartbeat on {self.link.name} within {self.heartbeat_timeout_s:.0f} s")
+                raise Refused(getattr(self.link, "version_mismatch", "") or
+                              f"no autopilot heartbeat on {self.link.name} within {self.heartbeat_timeout_s:.0f} s")
             self._hb_seen.clear()
             try:
                 await asyncio.wait_for(self._hb_seen.wait(), min(left, 0.5))
@@ -463,6 +464,10 @@ class OffboardApp:
         await asyncio.sleep(0.5)
         arr, self._arrivals = self._arrivals, None
         got = 1.0 / float(np.median(np.diff(arr))) if len(arr) > 5 else 0.0
+        check = getattr(self.link, "preflight_problem", None)     # a zenoh link: PX4's message versions
+        problem = (await check()) if check is not None else ""
+        if problem:
+            raise Refused(problem)
         if not self.have_state:
             raise Refused("no fused state from the autopilot: the estimator is not running (or not streamed)")
         if got < 0.7 * rate:
