@@ -23,7 +23,7 @@ from ..airframe import allocate_into, rotor_lag, thrust_to_command
 from ..geometry import cross, mm, mtv, mv, quat_to_rot, se3_log, so3_exp
 from .observer import momentum_drift, observer_energy, observer_port_input, observer_step
 from .spring import spring_energy, spring_wrench
-from .tank import tank_credit, tank_gate
+from .tank import tank_credit, tank_debit, tank_gate
 
 TOPO_WRENCH_ONLY = 0
 TOPO_PAPER = 1
@@ -124,7 +124,8 @@ P_BOOK_TC = 26    # time constant pulling the port's twist-based booking to the 
 P_TARE_TC = 27    # time constant of the free-flight estimate tare, s
 P_PUSH_V = 28     # speed along the pushing direction that means 'no contact', m/s
 P_DROP = 29       # estimate drop rate that means 'contact lost', N/s
-P_SIZE = 30
+P_SUPERVISOR = 30  # 1: contact supervisor on (tracking.contact_supervisor)
+P_SIZE = 31
 
 
 @njit
@@ -246,12 +247,8 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
             # the tracking share of E1 was gated predictively, so only the
             # saturation/lag residual can reach past E^-: the tank never goes
             # below E^-, and what it could not pay is counted, not hidden
-            E_new = min(E - E1, max(E, E_max))
-            if E_new < E_min and E1 > 0.0:
-                floor = min(E, E_min)
-                cs[S_UNBOOKED] += floor - E_new
-                E_new = floor
-            E = E_new
+            E, unpaid = tank_debit(E, E1, E_min, E_max)
+            cs[S_UNBOOKED] += unpaid
             E, beta = tank_credit(E, D1, sp[P_ETA1], E_max)
             if E < E_min and D1 < 0.0:
                 # the discrete damper itself injected energy (velocity
@@ -376,13 +373,18 @@ def controller_step(cs, x, ref, sp, J, r_tip, Kt, Go, Kd, Ko, M, M_inv, alloc_w,
     # harder: a drop faster than P_DROP N/s counts as contact lost as well.
     drop = (cs[S_FESTPREV] - f_est) / Ts
     cs[S_FESTPREV] = f_est
-    if cs[S_CONTACT] > 0.5:
+    if sp[P_SUPERVISOR] < 0.5:
+        cs[S_CONTACT] = 1.0      # off: only the tank bounds what the port delivers
+    elif cs[S_CONTACT] > 0.5:
         if f_est < thr or v_push > sp[P_PUSH_V] or drop > sp[P_DROP]:
             cs[S_CONTACT] = 0.0
-    elif f_est > 2.0 * thr and v_push < 0.5 * sp[P_PUSH_V]:
+    elif f_est > 2.0 * thr and v_push < 0.5 * sp[P_PUSH_V] and drop <= 0.0:
+        # regained: an estimate that holds or rises (after a bounce it
+        # decays at the observer's rate for ~0.1 s: no contact there)
         cs[S_CONTACT] = 1.0
     if track and cs[S_CONTACT] < 0.5:
         track = False
+        cs[S_FCMD] = f_est       # paused: re-engage bumpless from the estimate
     if track:
         integ_c = integ + sp[P_KI] * err * Ts
         lim = sp[P_INTEG_MAX]
@@ -554,6 +556,7 @@ class Controller:
         sp[P_TARE_TC] = tr.tare_time_constant_s
         sp[P_PUSH_V] = tr.max_push_speed_m_s
         sp[P_DROP] = tr.contact_drop_rate_N_s
+        sp[P_SUPERVISOR] = 1.0 if tr.contact_supervisor else 0.0
         self.sp = sp
         self.state = np.zeros(S_SIZE)
         self.out = np.zeros(O_SIZE)
