@@ -7,7 +7,6 @@ import math
 import sys
 import time
 
-from .control.controller import O_ET, O_FEST, R_FCMD, R_TRACK
 
 
 class ProgressLine:
@@ -39,8 +38,9 @@ class ProgressLine:
         ph = int(rec.phase[i])
         name = self.phases[ph] if 0 <= ph < len(self.phases) else "exit"
         o, r = rec.out[i], rec.ref[i]
-        f = f"force {o[O_FEST]:5.2f} N of {r[R_FCMD]:5.2f}" if r[R_TRACK] > 0.5 else "force  free"
-        tank = f"tank {o[O_ET]:6.2f} J" if math.isfinite(o[O_ET]) else ""
+        f_est, f_cmd, E = float(o["observer"]["force_normal_N"]), float(r["force_cmd_N"]), float(o["tank"]["energy_J"])
+        f = f"force {f_est:5.2f} N of {f_cmd:5.2f}" if r["tracking"] > 0.5 else "force  free"
+        tank = f"tank {E:6.2f} J" if math.isfinite(E) else ""
         line = f"t {t:6.2f} / {self.duration:.0f} s  {name:<12} {f}  {tank}"
         self.stream.write("\r\033[K" + line)
         self.stream.flush()

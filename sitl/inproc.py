@@ -47,12 +47,11 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
     # the whole flight's references and noise draws up front (the mission is a
     # function of time; the sensor draws 12 normals per period when on)
     mis = fc.mission
-    refs = np.empty((n, rec.ref.shape[1]))
     for k in range(n):
-        refs[k] = mis.reference(k * Ts)
+        mis.reference(k * Ts, rec.ref[k])
         rec.phase[k] = mis.phase_index(k * Ts)
     noise = sensor.rng.standard_normal((n, 12)) if cfg.sensor.enabled else np.zeros((n, 12))
-    ctl, af = fc.controller, fc.controller.airframe
+    ctl = fc.controller
     n_sub = max(1, int(round(Ts / plant.h)))
     # chunks of compiled periods; the sinks see every new row in between
     chunk = 1 if realtime else (max(1, int(round(0.1 / Ts))) if sinks else n)
@@ -60,12 +59,11 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
     k = 0
     while k < n:
         k1 = min(n, k + chunk)
-        fly_periods(k, k1, Ts, n_sub, ctl.state, ctl.sp, ctl.J, ctl.r_tip, ctl.Kt, ctl.Go, ctl.Kd, ctl.Ko,
-                    af.M, af.M_inv, af.weights, ctl.tank_enabled, ctl.topology == "paper",
+        fly_periods(k, k1, Ts, n_sub, ctl.state, ctl.params, ctl.model, ctl.tank_enabled, ctl.topology == "paper",
                     sensor.state, sensor.params, noise,
                     plant.ps, plant.q, plant.J, plant.J_inv, plant.M, plant.r_tip, plant.feet, plant.walls,
                     plant.truth, plant.q[Q_LAM_MAX], plant.curve_k, probe.dm_g, probe.z0,
-                    refs, rec.t, rec.x, rec.ref, rec.out, rec.truth)
+                    rec.t, rec.meas, rec.ref, rec.out, rec.truth)
         for i in range(k, k1):
             rec.n = i + 1
             for s in sinks:

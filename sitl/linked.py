@@ -28,6 +28,7 @@ import tty
 
 import numpy as np
 
+
 from offboard.app.mavlink_link import APP_COMPID, APP_SYSID, MavlinkAutopilotLink
 from offboard.app.session import AppResult, OffboardApp
 from offboard.config import Config

@@ -3,8 +3,7 @@ from __future__ import annotations
 
 import io
 
-import numpy as np
-
+from offboard.control import records
 from offboard.flight import FlightRecord
 from offboard.mission import load_scenario
 from offboard.progress import ProgressLine
@@ -12,10 +11,11 @@ from offboard.progress import ProgressLine
 
 def test_the_status_line_shows_time_phase_and_is_cleared_at_the_end():
     sc = load_scenario("paper-sim")
-    rec = FlightRecord(0, capacity=8)
+    rec = FlightRecord(None, capacity=8)
+    meas, ref, out = records.new(records.MEASURED), records.new(records.REFERENCE), records.new(records.OUTPUTS)
+    meas["position"], meas["q"] = (0.0, 0.0, -1.5), (1.0, 0.0, 0.0, 0.0)
     for k in range(3):
-        rec.append(k * 0.004, 1, np.r_[0, 0, -1.5, 1, np.zeros(9)], np.zeros(rec.ref.shape[1]),
-                   np.zeros(rec.out.shape[1]))
+        rec.append(k * 0.004, 1, meas, ref, out)
     buf = io.StringIO()
     line = ProgressLine(sc, stream=buf, period_s=0.0)
     line.on_row(rec, 2)

@@ -13,7 +13,6 @@ from flight_logs.summary import (PASSIVE_TOL_J, active_generation, booking_error
 from offboard.config import load_config
 from offboard.mission import load_scenario
 from sitl.inproc import run_inproc
-from sitl.world import TR_EENV, TR_STORAGE
 
 
 def fly(scenario, sets=()):
@@ -24,7 +23,7 @@ def fly(scenario, sets=()):
 
 def excess_of(r):
     tr = r.record.view("truth")
-    return energy_excess(tr[:, TR_STORAGE], tr[:, TR_EENV])
+    return energy_excess(tr["energy"]["storage_J"], tr["contact"]["env_energy_J"])
 
 
 # -- the running-minimum pass ---------------------------------------------------

@@ -55,7 +55,7 @@ class AutopilotLink:
         self.landed = LANDED_UNKNOWN
         self.rx_time_ns = 0
         # set by the session
-        self.on_state: Callable[[int, np.ndarray, int], None] | None = None   # (time_usec, x, t_in_ns)
+        self.on_state: Callable[[int, np.ndarray, int], None] | None = None   # (time_usec, MEASURED record, t_in_ns)
         self.on_status: Callable[[], None] | None = None
         self.on_ack: Callable[[str, int], None] | None = None                   # (command, result)
         self.on_text: Callable[[str], None] | None = None

@@ -23,13 +23,14 @@ def bench_controller(n: int = 20000) -> dict:
     from offboard.config import Config
     from offboard.mission import Mission, load_scenario
     from offboard.control.controller import Controller
+    from offboard.control.records import MEASURED, new
     cfg = Config()
     sc = load_scenario("paper-sim")
     ctl = Controller(cfg)
     mis = Mission(sc)
-    x = np.zeros(13)
-    x[0:3] = [0.43, 0.0, -1.626]
-    x[3:7] = [0.985, 0.0, -0.173, 0.0]
+    x = new(MEASURED)
+    x["position"] = [0.43, 0.0, -1.626]
+    x["q"] = [0.985, 0.0, -0.173, 0.0]
     ref = mis.reference(10.0)
     for _ in range(200):
         ctl.step(x, ref)
