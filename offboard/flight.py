@@ -86,12 +86,10 @@ def series_from_record(rec: FlightRecord, phase_names, n: int | None = None, lam
 
 
 def true_vehicle(cfg, sc: Scenario):
-    """The TRUE vehicle of a simulated flight: the controller's model with the
-    scenario's [plant] overrides (mass/inertia errors)."""
-    from .config import VehicleConfig, build, deep_merge, to_dict
-    if not sc.plant:
-        return cfg.vehicle
-    return build(VehicleConfig, deep_merge(to_dict(cfg.vehicle), sc.plant), "scenario.plant.")
+    """The TRUE vehicle of a simulated flight (a PlantConfig): the controller's
+    model with the scenario's [plant] overrides (model errors and faults)."""
+    from .config import PlantConfig, build, deep_merge, to_dict, validate_plant
+    return validate_plant(build(PlantConfig, deep_merge(to_dict(cfg.vehicle), sc.plant or {}), "scenario.plant."))
 
 
 def _wrench6(w) -> np.ndarray:

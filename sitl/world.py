@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from offboard.config import Config
+from offboard.config import Config, PlantConfig, build, deep_merge, to_dict, validate_plant
 from offboard.flight import (FlightComputer, FlightRecord, port_energy_from_truth, series_from_record,  # noqa: F401 - re-exported
                              summary_of, true_vehicle)
 from offboard.geometry import euler_to_rot
@@ -72,7 +72,7 @@ class TruthProbe:
     def sample_plant(self, r=None):
         pl = self.plant
         r = self.row if r is None else r
-        plant_truth_0d(pl.ps, pl.truth, pl.mass, pl.J, self.dm_g, self.z0, r)
+        plant_truth_0d(pl.ps, pl.truth, pl.q, pl.J, self.dm_g, self.z0, r)
         return r
 
     def sample(self):
