@@ -147,6 +147,7 @@ def judge(res: SimResult) -> dict:
         "stable": stable,
         "tank_ok": tank_ok,
         "checks": checks,
+        "passive_every_interval": passive,     # the verdict itself now (kept for readers of the old key)
         "passive_from_t0": bool(np.isfinite(excess) and excess <= tol),
         "contact_made": made,
         "contact_lost": lost,
