@@ -50,6 +50,7 @@ class FigureData:
     f_true: np.ndarray | None = None       # N, true normal force (simulation only)
     storage: np.ndarray | None = None      # J, H_a (simulation only)
     env_energy: np.ndarray | None = None   # J, energy injected by the environment (simulation only)
+    passive_tol_J: float = 1e-3            # J, the passivity verdict's tolerance (generation above it is shaded)
 
 
 # ---------------------------------------------------------------------------
@@ -160,7 +161,7 @@ def _energy_figure(d: FigureData):
     dt = 1.0 / d.rate_hz
     storage, env = d.storage, d.env_energy
     ex = energy_excess(storage, env)
-    rising = active_generation(ex, dt)     # the very mask the summary counts
+    rising = active_generation(ex, d.passive_tol_J)     # the very mask the summary counts
     fig, (ax, ax2) = _new(2, f"Energies (storage H_a of eq. 39, {d.storage_label}) - {d.title}")
     for a in (ax, ax2):
         _shade_phases(a, d, label=a is ax)

@@ -13,14 +13,13 @@ import numpy as np
 
 from sitl.physics.sensors import FusedStateSensor
 from sitl.physics.vehicle import Q_LAM_MAX
-from flight_logs.summary import summarize
 
 from offboard.config import Config
 from offboard.flight import FlightComputer, FlightRecord
 from offboard.mission import Scenario, effective_config
 from sitl.loop import fly_periods
 from sitl.verdict import flight_verdict
-from sitl.world import TruthProbe, make_plant, series_from_record, truth_record
+from sitl.world import TruthProbe, make_plant, summary_of, truth_record
 
 
 @dataclass
@@ -98,7 +97,6 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
     meta = {"scenario": sc.name, "transport": "inproc", "lockstep": not realtime,
             "sim_time_s": n * Ts, "wall_time_s": wall, "real_time_factor": n * Ts / wall if wall > 0 else None,
             "control_rate_hz": fc.controller.rate_hz, "tank_topology": cfg.tank.topology, "setup_wall_s": setup}
-    summary = summarize(series_from_record(rec, [p.name for p in sc.phases]),
-                        tank_enabled=cfg.tank.enabled, meta=meta)
+    summary = summary_of(rec, cfg, sc, meta)
     summary.update(flight_verdict(cfg, sc, rec, n))
     return SimResult(summary, rec, cfg, sc)

@@ -28,7 +28,6 @@ import tty
 
 import numpy as np
 
-from flight_logs.summary import summarize
 
 from offboard.app.mavlink_link import APP_COMPID, APP_SYSID, MavlinkAutopilotLink
 from offboard.app.session import AppResult, OffboardApp
@@ -38,7 +37,7 @@ from offboard.mission import Scenario
 from offboard.mission import effective_config
 from sitl.inproc import SimResult, run_inproc
 from sitl.verdict import flight_verdict
-from sitl.world import AppTruth, series_from_record
+from sitl.world import AppTruth, summary_of
 
 TRANSPORTS = ("udp", "serial", "zenoh", "inproc")
 
@@ -171,8 +170,7 @@ def summarize_linked(res: AppResult, app: OffboardApp, ap, cfg: Config, sc: Scen
             "sim_time_s": n * Ts, "wall_time_s": wall, "real_time_factor": n * Ts / wall if wall > 0 else None,
             "control_rate_hz": app.fc.controller.rate_hz, "tank_topology": cfg.tank.topology,
             "setup_wall_s": max(0.0, total_wall - wall)}
-    s = summarize(series_from_record(res.record, [p.name for p in sc.phases], n=n),
-                  tank_enabled=cfg.tank.enabled, meta=meta)
+    s = summary_of(res.record, cfg, sc, meta, n=n)
     lat = res.latency_ns[:n] / 1e3
     s.update(flight_verdict(cfg, sc, res.record, n, res.status, res.reason))
     if n < app.n_flight and s["verdict"] == "completed":     # cannot happen: the app says why it stopped

@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 
 from offboard.config import Config, PlantConfig, build, deep_merge, to_dict, validate_plant
-from offboard.flight import FlightComputer, FlightRecord, series_from_record  # noqa: F401 - re-exported
+from offboard.flight import (FlightComputer, FlightRecord, port_energy_from_truth, series_from_record,  # noqa: F401 - re-exported
+                             summary_of, true_vehicle)
 from offboard.geometry import euler_to_rot
 from offboard.mission import Scenario
 # the truth record lives with the compiled loop; consumers that must not
@@ -33,9 +34,9 @@ def truth_record(capacity: int) -> FlightRecord:
 
 
 def plant_vehicle(cfg: Config, sc: Scenario):
-    """The TRUE vehicle (a PlantConfig): the controller's model with the
-    scenario's [plant] overrides (model errors and faults) on top."""
-    return validate_plant(build(PlantConfig, deep_merge(to_dict(cfg.vehicle), sc.plant or {}), "scenario.plant."))
+    """The TRUE vehicle: the controller's model with the scenario's [plant]
+    overrides (mass/inertia errors); the model itself when there are none."""
+    return true_vehicle(cfg, sc)
 
 
 def make_plant(cfg: Config, sc: Scenario, true_vehicle=None) -> Plant:

@@ -28,7 +28,7 @@ from ..geometry import cross, mm, mtv, mv, quat_to_rot, se3_log, so3_exp
 from . import records as rc
 from .observer import momentum_drift, observer_energy, observer_port_input, observer_step
 from .spring import spring_energy, spring_wrench
-from .tank import tank_credit, tank_gate
+from .tank import tank_credit, tank_debit, tank_gate
 
 @njit
 def _rtr(A, B):
@@ -175,12 +175,8 @@ def controller_step(cs, meas, ref, sp, model, out):
             # the tracking share of E1 was gated predictively, so only the
             # saturation/lag residual can reach past E^-: the tank never goes
             # below E^-, and what it could not pay is counted, not hidden
-            E_new = min(E - E1, max(E, E_max))
-            if E_new < E_min and E1 > 0.0:
-                floor = min(E, E_min)
-                cs.unbooked_J += floor - E_new
-                E_new = floor
-            E = E_new
+            E, unpaid = tank_debit(E, E1, E_min, E_max)
+            cs.unbooked_J += unpaid
             E, beta = tank_credit(E, D1, sp.eta1, E_max)
             if E < E_min and D1 < 0.0:
                 # the discrete damper itself injected energy (velocity
@@ -329,13 +325,18 @@ def controller_step(cs, meas, ref, sp, model, out):
     # harder: a drop faster than contact_drop_N_s counts as contact lost too.
     drop = (cs.force_est_prev_N - f_est) / Ts
     cs.force_est_prev_N = f_est
-    if cs.contact > 0.5:
+    if sp.contact_supervisor < 0.5:
+        cs.contact = 1.0         # off: only the tank bounds what the port delivers
+    elif cs.contact > 0.5:
         if f_est < thr or v_push > sp.push_speed_max_m_s or drop > sp.contact_drop_N_s:
             cs.contact = 0.0
-    elif f_est > 2.0 * thr and v_push < 0.5 * sp.push_speed_max_m_s:
+    elif f_est > 2.0 * thr and v_push < 0.5 * sp.push_speed_max_m_s and drop <= 0.0:
+        # regained: an estimate that holds or rises (after a bounce it
+        # decays at the observer's rate for ~0.1 s: no contact there)
         cs.contact = 1.0
     if track and cs.contact < 0.5:
         track = False
+        cs.force_cmd_N = f_est   # paused: re-engage bumpless from the estimate
     # -- rotor thrust scales in contact (battery sag, rotor spread) ------------
     # A point contact at the tool tip exerts no moment about the tip: the
     # three components of the estimate's moment about the tip are the model's
@@ -562,6 +563,7 @@ class Controller:
         sp["tare_tc_s"] = tr.tare_time_constant_s
         sp["push_speed_max_m_s"] = tr.max_push_speed_m_s
         sp["contact_drop_N_s"] = tr.contact_drop_rate_N_s
+        sp["contact_supervisor"] = 1.0 if tr.contact_supervisor else 0.0
         sp["learn_tc_s"] = c.model_learning_time_constant_s
         sp["learn_max_N"] = c.model_learning_max_force_N
         sp["learn_max_Nm"] = c.model_learning_max_torque_Nm

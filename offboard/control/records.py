@@ -34,6 +34,12 @@ WRENCH = np.dtype([
     ("force", F4, 3),      # N, body FRD
 ], align=True)
 
+#: the same, logged as doubles (the summary's physical bound reads them: log = flight)
+WRENCH8 = np.dtype([
+    ("torque", F8, 3),     # N m, body FRD
+    ("force", F8, 3),      # N, body FRD
+], align=True)
+
 #: What the controller reads each period: the fused state (ODOMETRY).
 MEASURED = np.dtype([
     ("position", F8, 3),           # m, CoM, NED
@@ -84,6 +90,7 @@ PARAMETERS = np.dtype([
     ("tare_tc_s", F8),                # s, time constant of the free-flight estimate tare
     ("push_speed_max_m_s", F8),       # m/s, speed along the pushing direction that means 'no contact'
     ("contact_drop_N_s", F8),         # N/s, estimate drop rate that means 'contact lost'
+    ("contact_supervisor", FLAG),     # 1: the contact supervisor pauses tracking on contact loss (0: only the tank bounds the port)
     ("learn_tc_s", F8),               # s, time constant of the free-flight model-error learning (0: off)
     ("learn_max_N", F8),              # N, bound of the learnt force (a larger residual is a contact: paused)
     ("learn_max_Nm", F8),             # N m, bound of the learnt torque
@@ -139,10 +146,10 @@ STATE = np.dtype([
 #: What one step produces, grouped by concern (each group is one log topic).
 OUTPUTS = np.dtype([
     ("wrench", [                         # the impedance law (16), tracking (22) and eq. (27)
-        ("command", WRENCH),             # commanded control wrench W_c (27)
+        ("command", WRENCH8),            # commanded control wrench W_c (27)
         ("spring", WRENCH),              # spring wrench on the body, Ad^T W_spr^E (16)
         ("damper", WRENCH),              # damper wrench (15)
-        ("tracking", WRENCH),            # tracking wrench, after the tank gate (38)
+        ("tracking", WRENCH8),           # tracking wrench, after the tank gate (38)
         ("force_error_N", F4),           # N, f_cmd - f_est (22, ERRATA sign)
         ("integrator_N", F4),            # N, PI integrator output
         ("tracking_scale", F4),          # 1, share of the tracking wrench the rotors could take (1: all)
@@ -159,8 +166,8 @@ OUTPUTS = np.dtype([
         ("energy_J", F8),                # J, tank energy E_t
         ("alpha", FLAG),                 # alpha of eq. (36): 1 port open
         ("beta", FLAG),                  # beta of eq. (35): 1 tank accepts energy
-        ("d1_J", F4),                    # J, damper dissipation D1 over the last period (34)
-        ("port_energy_J", F4),           # J, what the tank port (tracking + saturation/lag residual) drew (E1)
+        ("d1_J", F8),                    # J, damper dissipation D1 over the last period (34)
+        ("port_energy_J", F8),           # J, what the tank port (tracking + saturation/lag residual) drew (E1)
         ("reference_move_J", F4),        # J, energy paid for command-frame moves this step
         ("reference_held", FLAG),        # 1: the tank could not pay a command-frame move
         ("h_cl_J", F4),                  # J, H_cl (17) from the measured state

@@ -23,13 +23,16 @@ __all__ = ["report_text", "write_figures", "figure_data", "list_flights"]
 def _table(summary: dict) -> str:
     from flight_logs.summary import format_table
     pa = summary["passivity"]
-    if pa.get("max_energy_excess_J") is not None:
+    if pa.get("max_generation_J") is not None:
         return format_table(summary)
     # a real flight: no environment truth, so no passivity figure
-    patched = dict(summary, passivity={"max_energy_excess_J": 0.0, "active_generation_s": 0.0})
-    lines = format_table(patched).splitlines()
-    return "\n".join("passivity  n/a (needs the environment's power: simulation logs only)"
-                     if ln.startswith("passivity") else ln for ln in lines)
+    out = []
+    for ln in format_table(summary).splitlines():
+        if ln.startswith("passivity"):
+            out.append("passivity  n/a (needs the environment's power: simulation logs only)")
+        elif not ln.startswith("           excess from t=0"):
+            out.append(ln)
+    return "\n".join(out)
 
 
 def report_text(flight: LoggedFlight, summary: dict) -> str:
@@ -73,14 +76,21 @@ def figure_data(flight: LoggedFlight) -> FigureData:
     rec = flight.record
     ref, out = rec.view("ref"), rec.view("out")
     track = ref["tracking"] > 0.5
+    from flight_logs.summary import AT_BOUND_N, passivity_tolerance_J
     tk, v = flight.cfg.tank, flight.cfg.vehicle
+    lam = out["rotors"]["thrust_N"]
+    # the summary's saturation: the allocation saturated, or a rotor held at
+    # a limit (the tracking limiter parks one at 0 N without the allocation saturating)
+    saturated = (out["rotors"]["saturation"] != 0) | np.any((lam <= v.rotor_min_thrust_N + AT_BOUND_N)
+                                                           | (lam >= v.rotor_max_thrust_N - AT_BOUND_N), axis=1)
     d = FigureData(title=flight.scenario_name, rate_hz=flight.rate_hz, t=rec.view("t"), phase=rec.view("phase"),
                    phase_names=flight.phase_names + ["exit"],      # the loop's exit hold after the scenario
                    f_cmd=np.where(track, ref["force_cmd_N"], np.nan), f_est=out["observer"]["force_normal_N"],
                    tank=out["tank"]["energy_J"], port_open=out["tank"]["alpha"] > 0.5, tank_enabled=tk.enabled,
                    tank_min_J=tk.min_J, tank_max_J=tk.max_J, thrust=out["rotors"]["thrust_N"],
-                   saturated=out["rotors"]["saturation"] != 0, rotor_min_N=v.rotor_min_thrust_N,
-                   rotor_max_N=v.rotor_max_thrust_N, storage_label=tk.topology if tk.enabled else "no tank")
+                   saturated=saturated, rotor_min_N=v.rotor_min_thrust_N,
+                   rotor_max_N=v.rotor_max_thrust_N, storage_label=tk.topology if tk.enabled else "no tank",
+                   passive_tol_J=passivity_tolerance_J(flight.cfg, flight.scenario))
     if flight.sim_truth and rec.truth is not None:
         tr = rec.view("truth")
         d.f_true = tr["contact"]["normal_force_N"]
@@ -100,6 +110,8 @@ def list_flights(directory: str | Path) -> list[dict]:
     """One entry per ``*.ulg`` in ``directory`` (sorted by name, i.e. start
     time): file, scenario, duration_s, result (passive/active/n/a), tank_min_J,
     closed; unreadable files have an ``error``."""
+    from flight_logs.summary import passive_label
+
     from .reader import LogError, read_flight, summary_from_log
     rows = []
     for p in sorted(Path(directory).glob("*.ulg")):
@@ -107,9 +119,10 @@ def list_flights(directory: str | Path) -> list[dict]:
         try:
             f = read_flight(p)
             s = summary_from_log(f)
-            ex = s["passivity"]["max_energy_excess_J"]
+            label = passive_label(s["passivity"])
             row.update(scenario=f.scenario_name, duration_s=f.duration_s,
-                       result="n/a" if ex is None else ("passive" if ex <= 1e-3 else "active"),
+                       result="n/a" if label is None else label.lower(),
+                       max_generation_J=s["passivity"]["max_generation_J"],
                        tank_min_J=s["tank"]["min_J"] if f.cfg.tank.enabled else None,
                        closed=f.closed, transport=f.info.get("transport"))
         except LogError as e:
