@@ -177,6 +177,8 @@ class LogConfig:
     enabled: bool = _f(True, "", "write a ULog flight log")
     dir: str = _f("logs", "", "folder for flight logs")
     tlog: bool = _f(False, "", "also record the raw MAVLink link as .tlog")
+    saturation_gap_s: float = _f(0.05, "s", "rotors unsaturated this long end a saturation episode in the log's events", positive)
+    px4_topics_hz: float = _f(50.0, "Hz", "rate of the PX4-standard topics in the log (vehicle_attitude...); at most the control rate", positive)
 
 
 @dataclass(frozen=True)

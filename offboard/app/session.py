@@ -37,8 +37,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from offboard.airframe import thrust_to_command
-from offboard.control.records import MEASURED, REFERENCE, all_finite, assign as assign_record, new as new_record
+from offboard.control.records import (MEASURED, OUTPUTS, REFERENCE, all_finite, assign as assign_record,
+                                      new as new_record)
 from offboard.flight import FlightComputer, FlightRecord
+from offboard.flightlog.events import PHASE_FAILSAFE, PHASE_LANDING, nan_record
 from offboard.geometry import quat_to_rot
 from offboard.mission import Scenario, effective_config
 from offboard.safety import LossOfControl
@@ -138,6 +140,7 @@ class OffboardApp:
         self.sink_errors = 0
         self._event_sinks = [s for s in self.sinks if callable(getattr(s, "on_event", None))]
         self._seen_status = None             # (mode, armed, landed) last reported by the autopilot
+        self._nan_out = None                 # the outputs of a row not commanded (all NaN)
         self._prime_cmd = np.zeros(6)
 
     # ------------------------------------------------------------------
@@ -254,6 +257,7 @@ class OffboardApp:
         self._x_new, self.x = self.x, x
         self.have_state = True
         if not self.commanding:
+            self._record_uncommanded(tu, x)
             return
         if self._t0_us is None:
             self._t0_us = tu
@@ -292,6 +296,27 @@ class OffboardApp:
             try:
                 s.on_row(rec, i)
             except Exception:  # noqa: BLE001 - a sink never stops the control loop
+                self.sink_errors += 1
+
+    def _record_uncommanded(self, tu: int, x) -> None:
+        """After the commands stopped (AUTO_LAND or failsafe) and until disarm,
+        the record goes on: the state (and truth), outputs NaN (not commanded),
+        phase 'landing' or 'failsafe' (offboard.flightlog.events.EXTRA_PHASES)."""
+        if self._t0_us is None or self.stage not in ("landing", "failsafe") or not self.link.armed:
+            return
+        if self._nan_out is None:
+            self._nan_out = nan_record(OUTPUTS)
+        k = int(round((tu - self._t0_us) / self.Ts_us))
+        extra = PHASE_LANDING if self.stage == "landing" else PHASE_FAILSAFE
+        ref = self._exit_ref if self._exit_k0 is not None else self.fc.ref
+        truth = self.truth_source.row(tu, self.fc.controller) if self.truth_source is not None else None
+        rec = self.rec
+        rec.append(k * self.Ts, len(self.sc.phases) + extra, x, ref, self._nan_out, truth)
+        i = rec.n - 1
+        for s in self.sinks:
+            try:
+                s.on_row(rec, i)
+            except Exception:  # noqa: BLE001 - a sink never stops the flight
                 self.sink_errors += 1
 
     # ------------------------------------------------------------------

@@ -409,6 +409,7 @@ def controller_step(cs, meas, ref, sp, model, out):
     ob.h_obs = observer_energy(P_hat, Ko)
     ob.d2_J = D2
     ob.port_energy_J = E2
+    ob.contact = cs.contact
     tk = out.tank
     tk.energy_J = E
     tk.alpha = cs.alpha

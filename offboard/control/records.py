@@ -145,6 +145,7 @@ OUTPUTS = np.dtype([
         ("h_obs", F4),                   # H_obs (29) (not an energy in J: ERRATA)
         ("d2_J", F4),                    # observer dissipation D2 over the last period (34)
         ("port_energy_J", F4),           # what the observer port drew from the tank over the last period (E2)
+        ("contact", FLAG),               # 1 while the contact supervisor sees contact (state.contact after this step)
     ]),
     ("tank", [                           # the energy tank (34)-(37) and the controller storage
         ("energy_J", F8),                # J, tank energy E_t

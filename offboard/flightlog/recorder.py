@@ -49,6 +49,7 @@ from flight_logs.tlog import TLogWriter
 from flight_logs.ulog import ULogWriter, _info_payload, _msg
 
 from . import topics as layout
+from .events import EXTRA_PHASES, EventDeriver, phase_names
 
 __all__ = ["ULogSink", "open_flight_log", "open_tlog", "log_file_name", "config_parameters",
            "software_version"]
@@ -259,8 +260,11 @@ class ULogSink:
         self._warn_cb = on_warning if on_warning is not None else _log.warning
         self._warned: set[str] = set()
         self._link_stats = link_stats
-        # phase index len(phases): the loop's own exit hold after the scenario
-        self._phase_names = [p.name for p in scenario.phases] + ["exit"]
+        # phase indices len(phases)...: the loop's exit hold, landing, failsafe
+        self._phase_names = phase_names([p.name for p in scenario.phases])
+        v = cfg.vehicle
+        self._events = EventDeriver(self._phase_names, 1.0 / self.rate_hz, v.rotor_min_thrust_N,
+                                    v.rotor_max_thrust_N, int(math.ceil(cfg.log.saturation_gap_s * self.rate_hz)))
         self._batch = max(1, int(round(batch_s * self.rate_hz)))
         self._rec = None
         self._a = 0              # first row not yet packed
@@ -288,7 +292,7 @@ class ULogSink:
         w.add_info("transport", transport)
         w.add_info("lockstep", int(bool(lockstep)))
         w.add_info("control_rate_hz", self.rate_hz)
-        w.add_info("phase_names", json.dumps(self._phase_names[:-1]))
+        w.add_info("phase_names", json.dumps(self._phase_names[:-len(EXTRA_PHASES)]))
         if sim_truth is not None:
             self._truth_infos(w.add_info)
         w.add_info_multiple("config_toml", config_toml(cfg))
@@ -383,16 +387,11 @@ class ULogSink:
             self._packer = self._packers[self.sim_truth]
             self._truth_infos(lambda k, v: w.info_late(k, v, t_last))
         w.write_packed(self._packer.pack(self._blocks(rec, b), a, b), t_last)
-        ph = rec.phase[a:b]
-        if ph[0] != self._last_phase or ph[-1] != ph[0]:
-            prev = np.r_[self._last_phase, ph[:-1]]
-            names = self._phase_names
-            for j in np.flatnonzero(ph != prev):
-                k = int(ph[j])
-                name = names[k] if 0 <= k < len(names) else f"#{k}"
-                t_us = int(round(float(rec.t[a + j]) * 1e6))
-                w.log("INFO", f"phase {k} {name} at t={t_us / 1e6:.3f} s", t_us)
-            self._last_phase = int(ph[-1])
+        out = rec.out[a:b]
+        for t_s, level, text in self._events.rows(rec.t[a:b], rec.phase[a:b], out["observer"]["contact"],
+                                                  out["tank"]["alpha"], out["rotors"]["saturation"],
+                                                  out["rotors"]["thrust_N"]):
+            w.log(level, text, int(round(t_s * 1e6)))
         self._last_t_us = t_last
         w.write(self._link_topic, self._last_t_us, self._link_values())
         self.rows += b - a
@@ -444,6 +443,11 @@ class ULogSink:
         except Exception as e:   # bad level/time: the writer counts it; anything else is ours
             self._warn("log", f"flight log: cannot log {text!r} ({e!r})")
 
+    def on_event(self, t_s: float, level: int | str, text: str) -> None:
+        """An event of the flight loop (mode, arming, watchdog, abort, errors...)
+        at flight time ``t_s``, as the app hands it to its sinks."""
+        self.log(level, text, t_s)
+
     # -- end of flight ------------------------------------------------------
     def close(self, summary: dict | None = None) -> None:
         """Write what is pending and close the file (idempotent).  With the
@@ -458,6 +462,11 @@ class ULogSink:
             self._warn("bug", f"flight log: recorder failed at close ({e!r})")
         w = self._writer
         ts = self._last_t_us
+        try:
+            for t_s, level, text in self._events.finish(ts / 1e6):
+                w.log(level, text, int(round(t_s * 1e6)))
+        except Exception as e:
+            self._warn("bug", f"flight log: recorder failed at close ({e!r})")
         if self._rec is not None and self._rec.n:
             w.info_late("end_time_s", float(self._rec.t[self._rec.n - 1]) + 1.0 / self.rate_hz, ts)
         w.info_late("rows", int(self.rows), ts)

@@ -15,6 +15,7 @@ import numpy as np
 from flight_logs.report import FigureData, compare_summaries
 from flight_logs.report import write_figures as _write_figures
 
+from .events import phase_names
 from .reader import LoggedFlight
 
 __all__ = ["report_text", "write_figures", "figure_data", "list_flights"]
@@ -42,13 +43,13 @@ def report_text(flight: LoggedFlight, summary: dict) -> str:
              f"   E0 {flight.cfg.tank.initial_J:g} J",
              ""]
     lines.append(_table(summary))
-    events = [m for m in flight.messages if not m[2].startswith("phase ")]
+    events = flight.messages
     if events:
         lines += ["", f"events     {len(events)}"]
-        for t, level, text in events[:20]:
+        for t, level, text in events[:60]:
             lines.append(f"  {t:9.3f} s  {level:<8} {text}")
-        if len(events) > 20:
-            lines.append(f"  ... {len(events) - 20} more ('hexa log export' lists them all)")
+        if len(events) > 60:
+            lines.append(f"  ... {len(events) - 60} more ('hexa log export' lists them all)")
     if flight.recorded_summary is not None:
         diffs = compare_summaries(summary, flight.recorded_summary)
         lines.append("")
@@ -67,7 +68,7 @@ def figure_data(flight: LoggedFlight) -> FigureData:
     track = ref["tracking"] > 0.5
     tk, v = flight.cfg.tank, flight.cfg.vehicle
     d = FigureData(title=flight.scenario_name, rate_hz=flight.rate_hz, t=rec.view("t"), phase=rec.view("phase"),
-                   phase_names=flight.phase_names + ["exit"],      # the loop's exit hold after the scenario
+                   phase_names=phase_names(flight.phase_names),    # + the loop's exit hold, landing, failsafe
                    f_cmd=np.where(track, ref["force_cmd_N"], np.nan), f_est=out["observer"]["force_normal_N"],
                    tank=out["tank"]["energy_J"], port_open=out["tank"]["alpha"] > 0.5, tank_enabled=tk.enabled,
                    tank_min_J=tk.min_J, tank_max_J=tk.max_J, thrust=out["rotors"]["thrust_N"],
