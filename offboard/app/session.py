@@ -141,6 +141,7 @@ class OffboardApp:
         self._event_sinks = [s for s in self.sinks if callable(getattr(s, "on_event", None))]
         self._seen_status = None             # (mode, armed, landed) last reported by the autopilot
         self._nan_out = None                 # the outputs of a row not commanded (all NaN)
+        self._n_commanded = 0                # rows recorded while commanding (the rest: landing, failsafe)
         self._prime_cmd = np.zeros(6)
 
     # ------------------------------------------------------------------
@@ -289,6 +290,7 @@ class OffboardApp:
             truth = self.truth_source.row(tu, fc.controller)
         rec = self.rec
         rec.append(t, phase, x, ref, out, truth)
+        self._n_commanded = rec.n
         if self.stage == "flight":
             self._flight_wall1 = time.perf_counter()
         i = rec.n - 1
@@ -443,7 +445,7 @@ class OffboardApp:
             for t in tasks:
                 t.cancel()
             lk.on_state = lk.on_status = lk.on_ack = lk.on_text = lk.on_event = None
-        n = min(self.n_flight, self.rec.n)
+        n = min(self.n_flight, self._n_commanded)      # the rows after the commands stopped are not the scenario's
         wall = ((self._flight_wall1 or 0.0) - (self._flight_wall0 or 0.0)) if self._flight_wall0 else 0.0
         return AppResult(status, message, self.rec, n, list(self.events), lk.counters.as_dict(),
                          np.frombuffer(self.latency, dtype=np.int64).copy(), wall,

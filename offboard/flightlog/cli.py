@@ -85,20 +85,24 @@ def _list(args) -> int:
         print(f"no flight logs (*.ulg) in {d}")
         return EXIT_OK
     w = max(24, *(len(r["file"]) for r in rows))
-    print(f"{'file':<{w}}  {'scenario':<18}{'duration':>10}  {'result':<9}{'tank min':>10}")
+    print(f"{'file':<{w}}  {'scenario':<18}{'duration':>10}  {'verdict':<14}{'result':<9}{'tank min':>10}")
     for r in rows:
         if "error" in r:
             print(f"{r['file']:<{w}}  unreadable: {r['error']}")
             continue
         tank = "-" if r["tank_min_J"] is None else f"{r['tank_min_J']:.2f} J"
         cut = "" if r["closed"] else "  (cut: not closed)"
-        print(f"{r['file']:<{w}}  {r['scenario']:<18}{r['duration_s']:>8.2f} s  {r['result']:<9}{tank:>10}{cut}")
+        result = r["result"]
+        why = f"  ({r['verdict_reason']})" if r["verdict"] != "completed" and r["verdict_reason"] else ""
+        print(f"{r['file']:<{w}}  {r['scenario']:<18}{r['duration_s']:>8.2f} s  {r['verdict']:<14}{result:<9}"
+              f"{tank:>10}{cut}{why}")
     return EXIT_OK
 
 
 def log_list_main(args: argparse.Namespace) -> int:
     """``hexa log list [DIR] [--json PATH]``: flights in DIR (default ./logs)
-    with duration, scenario, result (passive/active/n/a) and tank minimum.
+    with duration, scenario, verdict, result (passive/active/n/a, completed
+    flights only) and tank minimum.
     Namespace: ``dir`` (str|None), ``json`` (str|None)."""
     return _guard("list", _list, args)
 

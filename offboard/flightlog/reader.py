@@ -168,12 +168,17 @@ def summary_from_log(flight: LoggedFlight) -> dict:
     from flight_logs.summary import summarize
 
     from ..flight import series_from_record
+    from .events import PHASE_LANDING
 
     cfg, info = flight.cfg, flight.info
     Ts = 1.0 / flight.rate_hz
     # the scenario's periods; what a flight loop adds after them (the MAVLink
     # app's exit hold) is not the scenario's, as in the flight's own summary
     n = min(int(round(flight.scenario.duration_s / Ts)), flight.n)
+    # nor are the rows recorded after the commands stopped (landing, failsafe)
+    after = np.flatnonzero(flight.record.phase[:n] >= len(flight.phase_names) + PHASE_LANDING)
+    if after.size:
+        n = int(after[0])
     wall = info.get("wall_time_s", info.get("recorder_wall_time_s"))
     meta = {"scenario": flight.scenario_name, "transport": info.get("transport"),
             "lockstep": bool(info.get("lockstep", 0)), "sim_time_s": n * Ts,

@@ -91,8 +91,11 @@ def write_figures(flight: LoggedFlight, out_dir: str | Path) -> list[Path]:
 
 def list_flights(directory: str | Path) -> list[dict]:
     """One entry per ``*.ulg`` in ``directory`` (sorted by name, i.e. start
-    time): file, scenario, duration_s, result (passive/active/n/a), tank_min_J,
-    closed; unreadable files have an ``error``."""
+    time): file, scenario, duration_s, verdict and verdict_reason (the
+    flight's own, from the summary in the log; "no summary" for a log that
+    was not closed), result (passive/active/n/a: the tank's figure; "-"
+    unless the flight completed), tank_min_J, closed; unreadable files have an
+    ``error``."""
     from .reader import LogError, read_flight, summary_from_log
     rows = []
     for p in sorted(Path(directory).glob("*.ulg")):
@@ -101,8 +104,14 @@ def list_flights(directory: str | Path) -> list[dict]:
             f = read_flight(p)
             s = summary_from_log(f)
             ex = s["passivity"]["max_energy_excess_J"]
-            row.update(scenario=f.scenario_name, duration_s=f.duration_s,
-                       result="n/a" if ex is None else ("passive" if ex <= 1e-3 else "active"),
+            rs = f.recorded_summary
+            if rs is None:
+                verdict, why = "no summary", "the flight did not close its log (killed?)"
+            else:
+                verdict, why = rs.get("verdict") or "unknown", rs.get("verdict_reason") or ""
+            row.update(scenario=f.scenario_name, duration_s=f.duration_s, verdict=verdict, verdict_reason=why,
+                       result=("-" if verdict != "completed" else
+                               "n/a" if ex is None else ("passive" if ex <= 1e-3 else "active")),
                        tank_min_J=s["tank"]["min_J"] if f.cfg.tank.enabled else None,
                        closed=f.closed, transport=f.info.get("transport"))
         except LogError as e:
