@@ -50,6 +50,7 @@ from flight_logs.ulog import ULogWriter, _info_payload, _msg
 
 from . import topics as layout
 from .events import EXTRA_PHASES, EventDeriver, phase_names
+from .px4_topics import Px4Topics
 
 __all__ = ["ULogSink", "open_flight_log", "open_tlog", "log_file_name", "config_parameters",
            "software_version"]
@@ -307,6 +308,8 @@ class ULogSink:
         specs = layout.row_topics(truth)
         topics = [w.add_topic(spec.name, spec.ulog_fields()) for spec in specs]
         self._link_topic = w.add_topic(layout.LINK_TOPIC.name, layout.LINK_TOPIC.ulog_fields())
+        self._px4 = Px4Topics(w, len(scenario.phases),
+                              every=max(1, int(round(self.rate_hz / min(cfg.log.px4_topics_hz, self.rate_hz)))))
         cap = self._batch + 1
         plain = [(sp, tp) for sp, tp in zip(specs, topics) if not sp.truth]
         self._packers = {False: RowPacker(*zip(*plain), layout.SOURCES[:-1], cap)}
@@ -387,6 +390,8 @@ class ULogSink:
             self._packer = self._packers[self.sim_truth]
             self._truth_infos(lambda k, v: w.info_late(k, v, t_last))
         w.write_packed(self._packer.pack(self._blocks(rec, b), a, b), t_last)
+        for data, t_us in self._px4.pack(rec, a, b):
+            w.write_packed(data, t_us)
         out = rec.out[a:b]
         for t_s, level, text in self._events.rows(rec.t[a:b], rec.phase[a:b], out["observer"]["contact"],
                                                   out["tank"]["alpha"], out["rotors"]["saturation"],
@@ -447,6 +452,10 @@ class ULogSink:
         """An event of the flight loop (mode, arming, watchdog, abort, errors...)
         at flight time ``t_s``, as the app hands it to its sinks."""
         self.log(level, text, t_s)
+        try:
+            self._px4.on_event(text)
+        except Exception as e:
+            self._warn("log", f"flight log: cannot follow the event {text!r} ({e!r})")
 
     # -- end of flight ------------------------------------------------------
     def close(self, summary: dict | None = None) -> None:
