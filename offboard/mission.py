@@ -15,8 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import (ConfigError, VehicleConfig, _f, _fl, apply_set, build, config_from_dict, deep_merge, length,
-                     load_config, non_negative, positive, read_toml, to_dict)
+from .config import (ConfigError, PlantConfig, _f, _fl, apply_set, build, config_from_dict, deep_merge, length,
+                     load_config, non_negative, positive, read_toml, to_dict, validate_plant)
 from .control.records import REFERENCE, new as new_record
 from .geometry import euler_to_rot
 
@@ -53,7 +53,7 @@ class Phase:
     force_freq_hz: float = _f(0.0, "Hz", "sinusoid frequency", non_negative)
     force_steps_N: list = _fl([], "N", "piecewise-constant force: [[t_rel_s, force_N], ...] (overrides force_N)")
     direction: list = _fl([1.0, 0.0, 0.0], "1", "pushing direction into the surface, NED", unit3)
-    tare: bool = _f(False, "", "the tool is free in this phase: zero the force estimate (learn its bias) while at rest")
+    tare: bool = _f(False, "", "the tool touches nothing in this phase: the controller learns the model error (mass, CoM, rotors, steady wind) and zeroes the force estimate's bias while at rest")
 
 
 @dataclass(frozen=True)
@@ -74,7 +74,7 @@ class Scenario:
     walls: list = field(default_factory=list)
     phases: list = field(default_factory=list)
     config: dict = field(default_factory=dict)   # overrides of the Config (same keys)
-    plant: dict = field(default_factory=dict)    # the TRUE vehicle where it differs from the controller's model (vehicle.* keys)
+    plant: dict = field(default_factory=dict)    # the TRUE vehicle where it differs from the controller's model (PlantConfig: vehicle.* keys and faults)
 
 
 def _build_scenario(data: dict) -> Scenario:
@@ -101,7 +101,7 @@ def _build_scenario(data: dict) -> Scenario:
         raise ConfigError("scenario.config: expected a table")
     if not isinstance(plant, dict):
         raise ConfigError("scenario.plant: expected a table")
-    build(VehicleConfig, plant, "scenario.plant.")   # keys and values checked now, merged onto the model in sim
+    validate_plant(build(PlantConfig, plant, "scenario.plant."))   # checked now, merged onto the model in sim
     return dataclasses.replace(sc, walls=ws, phases=ps, config=cfg, plant=plant)
 
 

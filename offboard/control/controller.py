@@ -116,7 +116,11 @@ def controller_step(cs, meas, ref, sp, model, out):
     gB = mtv(R, np.array([0.0, 0.0, sp.gravity_m_s2]))
     Wg = np.zeros(6)
     Wg[3:] = m * gB
-    dg = momentum_drift(J, m, T) + Wg
+    # the learnt model error, a wrench on the UAV the model lacks (body frame)
+    Wl = np.empty(6)
+    Wl[:3] = cs.learnt_torque_Nm
+    Wl[3:] = mtv(R, cs.learnt_force_N)
+    dg = momentum_drift(J, m, T) + Wg + Wl
 
     E = cs.tank_J
     alpha = cs.alpha
@@ -203,6 +207,27 @@ def controller_step(cs, meas, ref, sp, model, out):
     W_hat = np.empty(6)
     for i in range(6):
         W_hat[i] = Ko[i] * (P_hat[i] - P[i])
+
+    # -- model-error learning (tool free) -------------------------------------
+    # What the estimate shows in free flight is the model's error (mass,
+    # CoM, rotor spread, battery, steady wind): learnt into the observer's
+    # model and the compensation, frozen whenever the tool may touch.
+    if sp.learn_tc_s > 0.0 and ref.tare > 0.5:
+        rf = W_hat[3] * W_hat[3] + W_hat[4] * W_hat[4] + W_hat[5] * W_hat[5]
+        if rf < sp.learn_max_N * sp.learn_max_N:
+            kl = min(1.0, Ts / sp.learn_tc_s)
+            cs.learnt_s += Ts
+            fI = mv(R, W_hat[3:6])
+            lim_t = sp.learn_max_Nm
+            nf = 0.0
+            for i in range(3):
+                cs.learnt_torque_Nm[i] = min(lim_t, max(-lim_t, cs.learnt_torque_Nm[i] - kl * W_hat[i]))
+                cs.learnt_force_N[i] -= kl * fI[i]
+                nf += cs.learnt_force_N[i] ** 2
+            nf = np.sqrt(nf)
+            if nf > sp.learn_max_N:
+                for i in range(3):
+                    cs.learnt_force_N[i] *= sp.learn_max_N / nf
 
     # -- command frame: a move is paid by the tank (or held) ----------------
     pE = p + mv(R, r_tip)
@@ -311,6 +336,33 @@ def controller_step(cs, meas, ref, sp, model, out):
         cs.contact = 1.0
     if track and cs.contact < 0.5:
         track = False
+    # -- rotor thrust scales in contact (battery sag, rotor spread) ------------
+    # A point contact at the tool tip exerts no moment about the tip: the
+    # three components of the estimate's moment about the tip are the model's
+    # error even in contact.  The frozen free-flight learning leaves the change
+    # since the tool touched: the battery sagging, and the rotor spread now
+    # that pushing moved the thrusts away from hover -- seen on the large lever
+    # of the weight about the tip.  Normalised gradient on the six rotor
+    # scales (the moment is linear in them: A = d(moment)/d(scale)); only
+    # after a free-flight learning (its reference) and with the rotors in range.
+    if track and sp.scale_tc_s > 0.0 and cs.saturated_prev < 0.5 and cs.learnt_s >= 3.0 * sp.learn_tc_s:
+        me = -(W_hat[:3] - cross(r_tip, W_hat[3:]))
+        lam_d = cs.rotor_thrust
+        A = np.empty((3, 6))
+        nA = 0.0
+        for j in range(6):
+            col = M[:, j] * lam_d[j]
+            mt = col[:3] - cross(r_tip, col[3:])
+            for i in range(3):
+                A[i, j] = mt[i]
+                nA += mt[i] * mt[i]
+        if nA > 1e-6:
+            ks = min(1.0, Ts / sp.scale_tc_s)
+            for j in range(6):
+                # step normalised per rotor: ||A||^2 / 6
+                g = (A[0, j] * me[0] + A[1, j] * me[1] + A[2, j] * me[2]) / nA * 6.0
+                sc1 = cs.thrust_scale_delta[j]
+                cs.thrust_scale_delta[j] = min(0.25, max(-0.25, sc1 + ks * g * (1.0 + sc1)))
     if track:
         integ_c = integ + sp.ki_1_s * err * Ts
         lim = sp.integrator_max_N
@@ -337,7 +389,7 @@ def controller_step(cs, meas, ref, sp, model, out):
             # integrator while scaled (anti-windup).  Otherwise a force the
             # rotors cannot deliver saturates them and the vehicle loses its
             # attitude against the wall.
-            Wimp = W_spr + W_dmp - Wg
+            Wimp = W_spr + W_dmp - Wg - Wl
             l_imp = mv(M_inv, Wimp)
             l_tr = mv(M_inv, W_tr)
             lo = sp.rotor_min_N
@@ -362,10 +414,19 @@ def controller_step(cs, meas, ref, sp, model, out):
     cs.alpha = alpha if tank_on else 1.0
 
     # -- eq. (27) and allocation --------------------------------------------
-    Wc = W_spr + W_dmp - Wg + W_tr
+    Wc = W_spr + W_dmp - Wg - Wl + W_tr
     lam = out.rotors.thrust_N
-    mask = allocate_into(M, M_inv, model.alloc_w, sp.rotor_min_N, sp.rotor_max_N, Wc, lam)
-    thrust_to_command(lam, sp.rotor_max_N, sp.thrust_curve_k, out.rotors.command)
+    tmin = 1.0
+    for i in range(6):
+        tmin = min(tmin, 1.0 + cs.thrust_scale_delta[i])
+    mask = allocate_into(M, M_inv, model.alloc_w, sp.rotor_min_N, sp.rotor_max_N * tmin, Wc, lam)
+    lam_c = np.empty(6)
+    for i in range(6):
+        lam_c[i] = lam[i] / (1.0 + cs.thrust_scale_delta[i])
+    thrust_to_command(lam_c, sp.rotor_max_N, sp.thrust_curve_k, out.rotors.command)
+    # the tip-moment learning needs the rotors inside their range (a
+    # saturated allocation misses W_c, which the estimate would read as a scale)
+    cs.saturated_prev = 1.0 if (mask != 0 or scale < 1.0) else 0.0
 
     # -- rotor lag model: mean delivered thrust over the coming period ------
     lam_del = cs.rotor_thrust
@@ -376,12 +437,20 @@ def controller_step(cs, meas, ref, sp, model, out):
         lam_del[i] = lam[i] + (lam_del[i] - lam[i]) * c
     Wdel = mv(M, lam_mean)
     cs.delivered_wrench[:] = Wdel
+    # The tank books what the rotors give on the thrust curve for the
+    # commands sent (lam / scale): a learnt scale that is wrong then costs
+    # tank energy, never passivity (the rotors' own deviation from the curve
+    # is theirs, outside the controller).  The observer uses the calibrated
+    # Wdel, the best estimate of what the rotors really deliver.
+    for i in range(6):
+        lam_mean[i] = lam_mean[i] / (1.0 + cs.thrust_scale_delta[i])
+    Wnom = mv(M, lam_mean)
     # What the tank port really exchanges over the coming period: everything
     # the rotors deliver beyond the passive impedance law -- the tracking
     # wrench, and also what saturation and rotor lag add or take away, so that
     # neither can inject energy behind the tank's back.
     for i in range(6):
-        cs.port_wrench[i] = Wdel[i] - (W_spr[i] + W_dmp[i] - Wg[i])
+        cs.port_wrench[i] = Wnom[i] - (W_spr[i] + W_dmp[i] - Wg[i])
 
     # -- remember what the next step books ----------------------------------
     cs.p_hat[:] = P_hat
@@ -494,6 +563,10 @@ class Controller:
         sp["tare_tc_s"] = tr.tare_time_constant_s
         sp["push_speed_max_m_s"] = tr.max_push_speed_m_s
         sp["contact_drop_N_s"] = tr.contact_drop_rate_N_s
+        sp["learn_tc_s"] = c.model_learning_time_constant_s
+        sp["learn_max_N"] = c.model_learning_max_force_N
+        sp["learn_max_Nm"] = c.model_learning_max_torque_Nm
+        sp["scale_tc_s"] = c.thrust_scale_time_constant_s
         self.state = rc.new(rc.STATE)
         self.out = rc.new(rc.OUTPUTS)
         self.tank_enabled = bool(tk.enabled)

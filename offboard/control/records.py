@@ -84,6 +84,10 @@ PARAMETERS = np.dtype([
     ("tare_tc_s", F8),                # s, time constant of the free-flight estimate tare
     ("push_speed_max_m_s", F8),       # m/s, speed along the pushing direction that means 'no contact'
     ("contact_drop_N_s", F8),         # N/s, estimate drop rate that means 'contact lost'
+    ("learn_tc_s", F8),               # s, time constant of the free-flight model-error learning (0: off)
+    ("learn_max_N", F8),              # N, bound of the learnt force (a larger residual is a contact: paused)
+    ("learn_max_Nm", F8),             # N m, bound of the learnt torque
+    ("scale_tc_s", F8),               # s, time constant of the in-contact rotor thrust-scale learning (0: off)
 ], align=True)
 
 #: The vehicle model and the matrix gains, fixed shapes.
@@ -125,6 +129,11 @@ STATE = np.dtype([
     ("booking_drift", F8, 6),       # pose-minus-twist displacement not yet booked
     ("force_bias_N", F8, 3),        # N, tared estimate bias, body-frame force
     ("force_est_prev_N", F8),       # N, previous normal force estimate
+    ("learnt_torque_Nm", F8, 3),    # N m, learnt model-error torque on the UAV, body FRD
+    ("learnt_force_N", F8, 3),      # N, learnt model-error force on the UAV, NED
+    ("learnt_s", F8),               # s of free-flight learning so far
+    ("thrust_scale_delta", F8, 6),  # 1, learnt thrust scale of each rotor minus 1 (in contact)
+    ("saturated_prev", FLAG),       # 1: the last allocation saturated or the tracking wrench was scaled
 ], align=True)
 
 #: What one step produces, grouped by concern (each group is one log topic).
