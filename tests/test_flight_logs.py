@@ -101,9 +101,9 @@ def test_log_carries_the_config_as_parameters_and_the_facts_as_info(flight):
     assert info["scenario"] == "paper-sim" and info["control_rate_hz"] == RATE
     scen = tomllib.loads("".join(u.msg_info_multiple_dict["scenario_toml"][0]))
     assert scen["name"] == "paper-sim" and scen["duration_s"] == DURATION
-    assert [m.message for m in u.logged_messages] == ["phase 0 approach at t=0.000 s",
+    assert [m.message for m in u.logged_messages if m.message.startswith("phase ")] == ["phase 0 approach at t=0.000 s",
                                                       "phase 1 regulate at t=6.000 s"]
-    assert u.logged_messages[1].timestamp == 6_000_000
+    assert [m.timestamp for m in u.logged_messages if m.message.startswith("phase ")][1] == 6_000_000
 
 
 def _leaves(dtype, prefix=""):

@@ -94,6 +94,12 @@ class EventDeriver:
         n = len(t)
         if n == 0:
             return ev
+        # fast path: nothing changed in the batch (most batches)
+        if (self.sat_t0 is None and self.contact == self.contact and self.alpha == self.alpha   # not NaN
+                and phase[0] == self.phase and phase[-1] == self.phase
+                and not sat.any() and (phase == self.phase).all()
+                and ((contact > 0.5) == (self.contact > 0.5)).all() and ((alpha > 0.5) == (self.alpha > 0.5)).all()):
+            return ev
         # phases
         prev = np.r_[self.phase, phase[:-1]]
         for j in np.flatnonzero(phase != prev):

@@ -113,6 +113,7 @@ class Px4Topics:
         self._dt = {}
         self._topic = {}
         self._nan = {}
+        self._tmpl = {}
         for name, msg in PX4_TOPICS.items():
             fields = msg_fields(msg)
             topic = writer.add_topic(name, fields)
@@ -141,8 +142,12 @@ class Px4Topics:
             self.armed_seen = False
 
     def _rows(self, name, k):
-        a = np.repeat(self._nan[name], k)
-        return a
+        """k rows of the topic's defaults (a copy of a cached template)."""
+        key = (name, k)
+        t = self._tmpl.get(key)
+        if t is None:
+            t = self._tmpl[key] = np.repeat(self._nan[name], k).tobytes()
+        return np.frombuffer(bytearray(t), self._dt[name])      # a byte copy: no per-field copy
 
     def pack(self, rec, a: int, b: int) -> list[tuple[bytes, int]]:
         """(buffer, last timestamp µs) per topic for rows [a, b) decimated."""
@@ -152,8 +157,8 @@ class Px4Topics:
         if k == 0:
             return []
         ts = np.round(rec.t[idx] * 1e6).astype(np.uint64)
-        meas, out, ph = rec.meas[idx], rec.out[idx], rec.phase[idx]
-        cmd = out["rotors"]["command"]
+        meas, ph = rec.meas[idx], rec.phase[idx]
+        cmd = rec.out["rotors"]["command"][idx]
         commanded = np.isfinite(cmd).all(axis=1)
         q, p, v, w = meas["q"], meas["position"], meas["velocity"], meas["angular_velocity"]
         bufs = []

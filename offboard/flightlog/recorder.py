@@ -57,6 +57,10 @@ __all__ = ["ULogSink", "open_flight_log", "open_tlog", "log_file_name", "config_
 
 _log = logging.getLogger(__name__)
 
+#: the PX4-standard topics are packed every this many seconds of flight (their
+#: fixed cost per call is amortised; a crash loses at most this much of them)
+PX4_BATCH_S = 0.5
+
 # ---------------------------------------------------------------------------
 # naming, version, config as parameters
 
@@ -308,6 +312,8 @@ class ULogSink:
         specs = layout.row_topics(truth)
         topics = [w.add_topic(spec.name, spec.ulog_fields()) for spec in specs]
         self._link_topic = w.add_topic(layout.LINK_TOPIC.name, layout.LINK_TOPIC.ulog_fields())
+        self._px4_a = 0                                  # first row not yet in the PX4 topics
+        self._px4_rows = max(1, int(round(PX4_BATCH_S * self.rate_hz)))
         self._px4 = Px4Topics(w, len(scenario.phases),
                               every=max(1, int(round(self.rate_hz / min(cfg.log.px4_topics_hz, self.rate_hz)))))
         cap = self._batch + 1
@@ -364,7 +370,9 @@ class ULogSink:
             if rec is not self._rec:
                 if self._rec is not None:
                     self._flush_rows()
+                    self._pack_px4(self._rec, self._a)
                 self._rec, self._a = rec, i
+                self._px4_a = i
                 self._wall0 = time.perf_counter()
                 if i + 1 < self._a + self._batch:
                     self._next = self._a + self._batch - 1
@@ -390,8 +398,8 @@ class ULogSink:
             self._packer = self._packers[self.sim_truth]
             self._truth_infos(lambda k, v: w.info_late(k, v, t_last))
         w.write_packed(self._packer.pack(self._blocks(rec, b), a, b), t_last)
-        for data, t_us in self._px4.pack(rec, a, b):
-            w.write_packed(data, t_us)
+        if b - self._px4_a >= self._px4_rows or b < self._px4_a:
+            self._pack_px4(rec, b)
         out = rec.out[a:b]
         for t_s, level, text in self._events.rows(rec.t[a:b], rec.phase[a:b], out["observer"]["contact"],
                                                   out["tank"]["alpha"], out["rotors"]["saturation"],
@@ -403,6 +411,12 @@ class ULogSink:
         self._a = b
         self._next = b - 1 + self._batch
         self._wall1 = time.perf_counter()
+
+    def _pack_px4(self, rec, b: int) -> None:
+        a = min(self._px4_a, b)
+        for data, t_us in self._px4.pack(rec, a, b):
+            self._writer.write_packed(data, t_us)
+        self._px4_a = b
 
     def _blocks(self, rec, b: int) -> list:
         """The record's arrays the packer reads; truth asked for but absent
@@ -467,6 +481,8 @@ class ULogSink:
         self._closed = True
         try:
             self._flush_rows()
+            if self._rec is not None and not self._broken:
+                self._pack_px4(self._rec, self._a)
         except Exception as e:
             self._warn("bug", f"flight log: recorder failed at close ({e!r})")
         w = self._writer

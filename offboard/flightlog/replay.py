@@ -49,8 +49,13 @@ def replay(flight: LoggedFlight) -> ReplayResult:
     from ..control.controller import Controller
     from ..control.records import MEASURED, OUTPUTS, REFERENCE, new
 
+    from .events import PHASE_LANDING
     rec = flight.record
     n = rec.n
+    # the rows after the commands stopped (landing, failsafe) have no controller output
+    after = np.flatnonzero(rec.phase[:n] >= len(flight.phase_names) + PHASE_LANDING)
+    if after.size:
+        n = int(after[0])
     ctl = Controller(flight.cfg, flight.rate_hz, rotors_spinning=not flight.scenario.initial.on_ground)
     meas, ref = new(MEASURED), new(REFERENCE)
     out = new(OUTPUTS, n)
