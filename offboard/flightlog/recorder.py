@@ -13,7 +13,24 @@ What a log holds (see :mod:`offboard.flightlog.topics`: derived from the records
 * data, at control rate: ``state``, ``reference``, ``controller_wrench``,
   ``observer``, ``energy_tank``, ``rotors``; in simulation also the plant's
   truth ``sim_truth_state|contact|energy|rotors``; ``link_stats`` at the
-  batch rate; logged strings for phase changes and ``sink.log(...)`` events;
+  batch rate; the PX4-standard topics ``vehicle_attitude``,
+  ``vehicle_local_position``, ``vehicle_odometry``, ``actuator_motors``,
+  ``vehicle_status``, ``vehicle_land_detected`` with PX4's fields (from its
+  .msg files) at ``log.px4_topics_hz`` (50 Hz; packed every 0.5 s), see
+  :mod:`offboard.flightlog.px4_topics`;
+* events, as ULog logged messages ('L', syslog levels as PX4 writes them:
+  pyulog's ``logged_messages``, Flight Review's log table): derived from the
+  rows by :mod:`offboard.flightlog.events` (phase changes incl. exit /
+  landing / failsafe, contact lost / regained, tank gate open / closed,
+  saturation episodes with the rotors and the limit each is held at), and
+  every event the flight loop hands to ``on_event(t, level, text)`` (the
+  app: autopilot mode, armed / disarmed, landed / in the air, watchdog and
+  LOST CONTROL trips, operator abort, refusals, errors, AUTO_LAND) or
+  ``sink.log(...)``;
+* rows until disarm: after the app stops commanding (AUTO_LAND accepted, or
+  a failsafe trip) it keeps recording the state and truth with the outputs
+  NaN (not commanded) and phase ``landing`` / ``failsafe``; summaries and
+  replay use the scenario's commanded rows only;
 * parameters: the whole effective Config, flattened (``tank.min_J``; lists
   as ``key_0, key_1...``; bools as int; strings as info);
 * info: ``sys_name``, ``ver_sw`` (git commit), ``ver_sw_release``,
