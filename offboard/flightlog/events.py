@@ -29,6 +29,8 @@ import math
 
 import numpy as np
 
+from .._jit import njit
+
 __all__ = ["EventDeriver", "nan_record", "EXTRA_PHASES", "PHASE_EXIT", "PHASE_LANDING", "PHASE_FAILSAFE", "phase_names"]
 
 #: phases a flight loop adds after the scenario's N phases, by offset from N:
@@ -41,6 +43,21 @@ PHASE_EXIT, PHASE_LANDING, PHASE_FAILSAFE = 0, 1, 2
 def phase_names(scenario_phase_names) -> list[str]:
     """The scenario's phase names followed by :data:`EXTRA_PHASES`."""
     return list(scenario_phase_names) + list(EXTRA_PHASES)
+
+
+@njit
+def _unchanged(phase, contact, alpha, sat, last_phase, last_contact, last_alpha) -> bool:
+    """No phase change, no flag change, no saturation in the rows (NaN: changed)."""
+    if last_contact != last_contact or last_alpha != last_alpha:
+        return False
+    c0, a0 = last_contact > 0.5, last_alpha > 0.5
+    for j in range(phase.shape[0]):
+        if phase[j] != last_phase or sat[j] != 0.0:
+            return False
+        c, a = contact[j], alpha[j]
+        if c != c or a != a or (c > 0.5) != c0 or (a > 0.5) != a0:
+            return False
+    return True
 
 
 def nan_record(dtype: np.dtype) -> np.ndarray:
@@ -84,6 +101,12 @@ class EventDeriver:
         self.sat_clear = 0        # unsaturated rows since its last saturated row
         self.sat_last_t = 0.0
 
+    def warm(self, rec) -> None:
+        """Compile the fast path now (on rows of ``rec``'s layout), not at the first batch."""
+        out = rec.out[:1]
+        _unchanged(rec.phase[:1], out["observer"]["contact"], out["tank"]["alpha"], out["rotors"]["saturation"],
+                   0, 0.0, 0.0)
+
     def _name(self, k: int) -> str:
         return self.names[k] if 0 <= k < len(self.names) else f"#{k}"
 
@@ -94,11 +117,8 @@ class EventDeriver:
         n = len(t)
         if n == 0:
             return ev
-        # fast path: nothing changed in the batch (most batches)
-        if (self.sat_t0 is None and self.contact == self.contact and self.alpha == self.alpha   # not NaN
-                and phase[0] == self.phase and phase[-1] == self.phase
-                and not sat.any() and (phase == self.phase).all()
-                and ((contact > 0.5) == (self.contact > 0.5)).all() and ((alpha > 0.5) == (self.alpha > 0.5)).all()):
+        # fast path: nothing changed in the batch (most batches; one compiled call)
+        if self.sat_t0 is None and _unchanged(phase, contact, alpha, sat, self.phase, self.contact, self.alpha):
             return ev
         # phases
         prev = np.r_[self.phase, phase[:-1]]

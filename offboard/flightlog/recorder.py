@@ -231,6 +231,7 @@ def _warm_up(packer: RowPacker, truth) -> None:
     rec = FlightRecord(truth, capacity=1)
     rec.n = 1
     packer.pack(_blocks(rec, packer), 0, 1)
+    return rec
 
 
 def _blocks(rec, packer: RowPacker) -> list:
@@ -339,7 +340,7 @@ class ULogSink:
         if truth is not None:
             self._packers[True] = RowPacker(specs, topics, layout.SOURCES, cap)
         for p in self._packers.values():   # compile / load the kernels now, not at the first row
-            _warm_up(p, truth)
+            self._events.warm(_warm_up(p, truth))
         self._packer = self._packers[bool(sim_truth)]
         self._nan_truth = None
         w.start()
