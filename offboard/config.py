@@ -171,6 +171,7 @@ class TrackingConfig:
     tare_time_constant_s: float = _f(1.0, "s", "in phases marked tare = true (tool free, vehicle at rest) the estimate's bias is learnt with this time constant and removed", positive)
     max_push_speed_m_s: float = _f(0.3, "m/s", "moving faster than this along the pushing direction means the contact is lost", positive)
     contact_drop_rate_N_s: float = _f(100.0, "N/s", "the estimated normal force falling faster than this means the surface went away", positive)
+    contact_supervisor: bool = _f(True, "", "contact supervisor: pause tracking when the estimate shows the contact gone (below contact_threshold_N, falling faster than contact_drop_rate_N_s, or moving faster than max_push_speed_m_s along the push); off: only the tank bounds what the tracking port delivers")
     contact_threshold_N: float = _f(0.3, "N", "estimated normal force below which tracking pauses (contact lost); resumes above twice it", positive)
 
 
@@ -198,7 +199,7 @@ class SensorConfig:
     gyro_noise_rad_s: float = _f(0.004, "rad/s", "angular rate error std", non_negative)
     correlation_time_s: float = _f(0.05, "s", "errors are first-order Gauss-Markov (a fused estimate is filtered)", positive)
     pos_bias_m: list = _fl([0.0, 0.0, 0.0], "m", "constant position bias, NED", length(3))
-    latency_s: float = _f(0.0, "s", "age of the state when the controller reads it", non_negative)
+    latency_s: float = _f(0.0, "s", "age of the state when the controller reads it (the model delays by whole control periods: rounded to the nearest)", non_negative)
     rate_hz: float = _f(0.0, "Hz", "fused-state stream rate (0: every control period); between updates the last estimate is held", non_negative)
 
 
@@ -236,6 +237,9 @@ class LinkConfig:
     offboard_timeout_s: float = _f(0.5, "s", "COM_OF_LOSS_T: setpoint loss before the autopilot takes over", positive)
     state_timeout_periods: int = _f(10, "periods", "state older than this many control periods stops the commands", lambda v: None if v >= 1 else "must be >= 1")
     stream_rate_hz: float = _f(0.0, "Hz", "ODOMETRY rate to request (0: the control rate)", non_negative)
+    max_state_age_s: float = _f(0.02, "s", "a state that reached this host longer ago is never commanded from (the command is skipped, counted late)", positive)
+    stall_timeout_s: float = _f(0.25, "s", "no command sent for this long (wall clock: the vehicle flies on a held command) stops the commands; above this VM's scheduler stalls, below COM_OF_LOSS_T", positive)
+    command_retry_s: float = _f(0.15, "s", "OFFBOARD/ARM retried this often until acknowledged (faster than COM_OF_LOSS_T)", positive)
     signing_key: str = _f("", "", "path of a MAVLink 2 signing key file (32 bytes or hex); empty: unsigned")
 
 

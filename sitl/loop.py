@@ -30,10 +30,11 @@ from offboard.mavlink.codec import decode_odometry, encode_odometry
 #: group is one ``sim_truth_<group>`` log topic.
 TRUTH = np.dtype([
     ("state", [                        # the plant's true state
-        ("position", F4, 3),           # m, CoM, NED
-        ("q", F4, 4),                  # 1, attitude w, x, y, z (body FRD -> NED)
-        ("velocity", F4, 3),           # m/s, CoM, NED
-        ("angular_velocity", F4, 3),   # rad/s, body FRD
+        # F8: the summary's physical port energy integrates them (log = flight)
+        ("position", F8, 3),           # m, CoM, NED
+        ("q", F8, 4),                  # 1, attitude w, x, y, z (body FRD -> NED)
+        ("velocity", F8, 3),           # m/s, CoM, NED
+        ("angular_velocity", F8, 3),   # rad/s, body FRD
     ]),
     ("contact", [                      # contact and the environment's port
         ("normal_force_N", F8),        # N, wall normal force along the contact normal
@@ -46,7 +47,7 @@ TRUTH = np.dtype([
         ("storage_J", F8),             # J, H_a of eq. (39) for the topology in use
     ]),
     ("rotors", [
-        ("thrust_N", F4, 6),           # N, true rotor thrusts (after the motor lag)
+        ("thrust_N", F8, 6),           # N, true rotor thrusts (after the motor lag; F8: the physical bound)
     ]),
 ], align=True)   # all float64: same layout, but numba then knows the rows are aligned
 

@@ -6,7 +6,7 @@ import pytest
 from offboard.config import load_config
 from offboard.mission import load_scenario
 from sitl.inproc import run_inproc
-from flight_logs.summary import energy_excess
+from flight_logs.summary import contact_events, energy_excess
 
 
 def fly(sets=(), scenario="paper-sim"):
@@ -32,13 +32,14 @@ def test_without_tracking_the_impedance_alone_only_preloads_the_wall():
 @pytest.mark.parametrize("rate", [100, 250])
 def test_with_the_tank_paper_sim_is_passive_at_100_and_250_Hz(rate):
     r = fly([f"controller.rate_hz={rate}"])
-    assert r.summary["passivity"]["max_energy_excess_J"] <= 1e-3
-    assert r.summary["passivity"]["active_generation_s"] < 0.1
+    assert r.summary["passivity"]["max_generation_J"] <= 1e-3      # over any interval
+    assert r.summary["passivity"]["active_generation_s"] == 0.0
 
 
 def test_without_the_tank_active_generation_appears_in_the_sinusoid_phase():
     r = fly(["tank.enabled=false"])
-    assert r.summary["passivity"]["max_energy_excess_J"] > 0.1
+    assert r.summary["passivity"]["max_generation_J"] > 0.1
+    assert not r.summary["passivity"]["passive"]
     t = r.record.view("t")
     tr = r.record.view("truth")
     ex = energy_excess(tr["energy"]["storage_J"], tr["contact"]["env_energy_J"])
@@ -49,30 +50,36 @@ def test_without_the_tank_active_generation_appears_in_the_sinusoid_phase():
 def test_paper_topology_is_passive_too_but_moves_much_more_energy_through_the_tank():
     wo = fly([])
     pa = fly(['tank.topology="paper"'])
-    assert pa.summary["passivity"]["max_energy_excess_J"] <= 1e-3
+    assert pa.summary["passivity"]["max_generation_J"] <= 1e-3
     swing = lambda r: r.summary["tank"]["max_J"] - r.summary["tank"]["min_J"]  # noqa: E731
     assert swing(pa) > 5 * swing(wo)
 
 
+# (scenario, sets, contact events from truth: made, lost, regained)
 HOSTILE = {
-    "20 N into a very soft wall": ["scenario.walls.0.stiffness_N_m=100", "scenario.phases.regulate.force_N=20",
-                                   "scenario.phases.sinusoid.force_N=20"],
-    "a wall that recedes": ["scenario.walls.0.velocity_m_s=[0.03, 0.0, 0.0]"],
-    "contact lost mid-regulation": ["scenario.walls.0.t_off_s=10.0"],
-    "contact lost and regained": ["scenario.walls.0.t_off_s=10.0", "scenario.phases.sinusoid.force_N=4"],
+    "20 N into a very soft wall": ("paper-sim", ["scenario.walls.0.stiffness_N_m=100", "scenario.phases.regulate.force_N=20",
+                                                 "scenario.phases.sinusoid.force_N=20"], (True, False, False)),
+    "a wall that recedes under the push": ("tank-receding-wall", [], (True, False, False)),
+    "contact lost mid-regulation": ("paper-sim", ["scenario.walls.0.t_off_s=10.0"], (True, True, False)),
+    "contact lost and regained": ("tank-contact-loss", ["scenario.config.tracking.contact_supervisor=true"], (True, True, True)),
+    "contact lost and regained, no supervisor": ("tank-contact-loss", [], (True, True, True)),
 }
 
 
 @pytest.mark.parametrize("topology", ["wrench-only", "paper"])
 @pytest.mark.parametrize("case", list(HOSTILE))
 def test_tank_stays_within_its_bounds_in_discrete_time_in_hostile_scenarios(case, topology):
-    sets = HOSTILE[case] + [f'tank.topology="{topology}"', "tank.initial_J=20", "tank.max_J=40"]
-    r = fly(sets)
+    scenario, sets, events = HOSTILE[case]
+    sets = sets + [f'tank.topology="{topology}"', "scenario.config.tank.initial_J=20", "scenario.config.tank.min_J=5",
+                   "scenario.config.tank.max_J=40", "scenario.config.tank.hysteresis_J=0.5"]
+    r = fly(sets, scenario)
+    # the hostile thing really happened (truth): touched, lost, regained
+    assert contact_events(r.record.view("t"), r.record.view("truth")["contact"]["normal_force_N"]) == events
     E = r.record.view("out")["tank"]["energy_J"]
     assert E.min() >= 5.0 - 1e-9 and E.max() <= 40.0 + 1e-9
     # saturation may leave energy the tank could not pay (reported, never hidden);
-    # the flight stays passive by the plant's truth
-    assert r.summary["passivity"]["max_energy_excess_J"] <= 1e-3
+    # the flight stays passive by the plant's truth, over every interval
+    assert r.summary["passivity"]["max_generation_J"] <= 1e-3
 
 
 def test_paper_experiment_tracks_the_force_steps_with_a_noisy_100_Hz_state():
@@ -85,8 +92,9 @@ def test_paper_experiment_tracks_the_force_steps_with_a_noisy_100_Hz_state():
 def test_an_almost_empty_tank_cuts_the_tracking_port_and_pays_for_nothing_it_cannot():
     # 20 N into a soft wall needs more than the 0.5 J left above E^-: the gate
     # must close the port (alpha = 0) rather than let the tank pay past E^-
-    r = fly(HOSTILE["20 N into a very soft wall"] + ["tank.initial_J=5.5", "tank.max_J=40"])
+    scenario, sets, _ = HOSTILE["20 N into a very soft wall"]
+    r = fly(sets + ["tank.initial_J=5.5", "tank.max_J=40"], scenario)
     tank = r.record.view("out")["tank"]
     assert tank["energy_J"].min() >= 5.0 and tank["unbooked_J"].max() == 0.0
-    assert r.summary["passivity"]["max_energy_excess_J"] <= 1e-3
+    assert r.summary["passivity"]["max_generation_J"] <= 1e-3
     assert np.count_nonzero(tank["alpha"] < 0.5) > 250          # cut for more than a second

@@ -436,6 +436,10 @@ class ULogSink:
             self._writer.write_packed(data, t_us)
         self._px4_a = b
 
+    def set_link_stats(self, provider: Callable[[], Any] | None) -> None:
+        """Who answers for the link (the flight session, once it runs)."""
+        self._link_stats = provider
+
     def _blocks(self, rec, b: int) -> list:
         """The record's arrays the packer reads; truth asked for but absent
         from the record (no truth source) is logged as NaN."""

@@ -65,10 +65,16 @@ def row_topics(truth: np.dtype | None = None) -> tuple[TopicSpec, ...]:
 #: link statistics, sampled once per batch (not per control period)
 LINK_TOPIC = TopicSpec("link_stats", "MAVLink link statistics (inproc: NaN/0)", (
     Field("float", "rate_hz", ""),        # Hz, state (ODOMETRY) receive rate
-    Field("float", "latency_ms", ""),     # ms, state age when the controller read it
+    Field("float", "latency_ms", ""),     # ms, state in -> command out inside the app, last period
     Field("uint32_t", "drops", ""),       # state messages lost (sequence gaps), total
     Field("uint32_t", "bad_packets", ""), # bad CRC / garbage / bad ids / bad values, total
-    Field("uint32_t", "received", ""),    # packets received, total
-    Field("uint32_t", "stale", ""),       # control periods without a fresh state, total
+    Field("uint32_t", "received", ""),    # states received, total
+    Field("uint32_t", "stale", ""),       # control periods without a fresh state (lost + late), total
+    Field("uint32_t", "lost", ""),        # states lost in flight (gaps in the state clock, periods), total
+    Field("uint32_t", "late", ""),        # states too old to command from (link.max_state_age_s), total
+    Field("uint32_t", "bad_crc", ""),     # packets with a bad CRC, total
+    Field("uint32_t", "bad_signature", ""),  # unsigned or badly signed packets on a signed link, total
+    Field("float", "state_age_ms", ""),   # ms, age of the state the last command was computed from
+    Field("float", "max_state_age_ms", ""),  # ms, the largest such age so far
 ))
 LINK_FIELDS = tuple(f.name for f in LINK_TOPIC.fields)

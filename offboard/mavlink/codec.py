@@ -51,6 +51,16 @@ MODE_NAMES = {
 }
 
 
+# AUTOPILOT_VERSION.capabilities bit 10: MAV_PROTOCOL_CAPABILITY_SET_ACTUATOR_TARGET
+# (MAVLink has since renamed it RESERVED3); PX4 <= 1.13 sets it, and obeys
+CAP_SET_ACTUATOR_TARGET = 1 << 10
+
+
+def px4_version_of(sw: int) -> tuple[int, int, int]:
+    """(major, minor, patch) of AUTOPILOT_VERSION.flight_sw_version."""
+    return (int(sw) >> 24) & 0xFF, (int(sw) >> 16) & 0xFF, (int(sw) >> 8) & 0xFF
+
+
 def px4_custom_mode(main: int, sub: int = 0) -> int:
     return ((int(main) & 0xFF) << 16) | ((int(sub) & 0xFF) << 24)
 
@@ -177,3 +187,15 @@ def all_finite(values) -> bool:
         if not math.isfinite(v):
             return False
     return True
+
+
+def warm_kernels() -> None:
+    """Compile (or load from the cache) the link's kernels now, before any
+    real-time period needs them."""
+    x = np.zeros(13)
+    x[3] = 1.0
+    f = np.empty(13)
+    encode_odometry(x, f)
+    out = new_record(MEASURED)
+    _checked_kernel(f, out, _QUAT_TOL, True)
+    _checked_kernel(f, out, _QUAT_TOL, False)
