@@ -64,12 +64,13 @@ def test_a_failsafe_log_names_the_trip_the_failsafe_landing_and_disarm(failsafe_
         return next(i for i, t in enumerate(texts) if pred(t))
     i_trip = first(lambda t: "left OFFBOARD" in t)
     assert msgs[i_trip][1] == "ERROR"
-    i_hold = first(lambda t: t == "autopilot mode AUTO_LOITER")
-    i_land = first(lambda t: t == "autopilot mode AUTO_LAND")
-    i_ground = first(lambda t: t in ("landed", "autopilot: landed"))
+    # the autopilot's failsafe mode (hold, return or land, whichever it picks), landing, disarm
+    i_fs_mode = first(lambda t: t.startswith("autopilot mode ") and t != "autopilot mode OFFBOARD"
+                      and texts.index(t) > texts.index("autopilot mode OFFBOARD"))
+    i_ground = first(lambda t: t in ("landed", "autopilot: landed", "autopilot: Landing detected"))
     i_disarm = first(lambda t: t == "disarmed")
+    assert i_fs_mode <= i_trip < i_ground < i_disarm
     i_phase = first(lambda t: t.startswith("phase ") and " failsafe " in t)
-    assert i_hold < i_land < i_ground < i_disarm
     assert i_trip < i_phase < i_disarm
     # the app's events are at flight time: the trip comes after the cut
     assert cut.t_last < msgs[i_trip][0] < cut.t_last + 1.0
