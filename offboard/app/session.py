@@ -37,8 +37,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from offboard.airframe import thrust_to_command
-from offboard.control.records import MEASURED, REFERENCE, all_finite, assign as assign_record, new as new_record
+from offboard.control.records import (MEASURED, OUTPUTS, REFERENCE, all_finite, assign as assign_record,
+                                      new as new_record)
 from offboard.flight import FlightComputer, FlightRecord
+from offboard.flightlog.events import PHASE_FAILSAFE, PHASE_LANDING, nan_record
 from offboard.geometry import quat_to_rot
 from offboard.mission import Scenario, effective_config
 from offboard.safety import LossOfControl
@@ -148,6 +150,8 @@ class OffboardApp:
         self.sink_errors = 0
         self._event_sinks = [s for s in self.sinks if callable(getattr(s, "on_event", None))]
         self._seen_status = None             # (mode, armed, landed) last reported by the autopilot
+        self._nan_out = None                 # the outputs of a row not commanded (all NaN)
+        self._n_commanded = 0                # rows recorded while commanding (the rest: landing, failsafe)
         self._prime_cmd = np.zeros(6)
 
     # ------------------------------------------------------------------
@@ -294,6 +298,7 @@ class OffboardApp:
         self._x_new, self.x = self.x, x
         self.have_state = True
         if not self.commanding:
+            self._record_uncommanded(tu, x)
             return
         stamp = self.link.rx_stamp_ns
         age_ns = time.time_ns() - stamp if stamp else 0
@@ -347,6 +352,7 @@ class OffboardApp:
             truth = self.truth_source.row(tu, fc.controller)
         rec = self.rec
         rec.append(t, phase, x, ref, out, truth)
+        self._n_commanded = rec.n
         if self.stage == "flight":
             self._flight_wall1 = time.perf_counter()
         i = rec.n - 1
@@ -354,6 +360,27 @@ class OffboardApp:
             try:
                 s.on_row(rec, i)
             except Exception:  # noqa: BLE001 - a sink never stops the control loop
+                self.sink_errors += 1
+
+    def _record_uncommanded(self, tu: int, x) -> None:
+        """After the commands stopped (AUTO_LAND or failsafe) and until disarm,
+        the record goes on: the state (and truth), outputs NaN (not commanded),
+        phase 'landing' or 'failsafe' (offboard.flightlog.events.EXTRA_PHASES)."""
+        if self._t0_us is None or self.stage not in ("landing", "failsafe") or not self.link.armed:
+            return
+        if self._nan_out is None:
+            self._nan_out = nan_record(OUTPUTS)
+        k = int(round((tu - self._t0_us) / self.Ts_us))
+        extra = PHASE_LANDING if self.stage == "landing" else PHASE_FAILSAFE
+        ref = self._exit_ref if self._exit_k0 is not None else self.fc.ref
+        truth = self.truth_source.row(tu, self.fc.controller) if self.truth_source is not None else None
+        rec = self.rec
+        rec.append(k * self.Ts, len(self.sc.phases) + extra, x, ref, self._nan_out, truth)
+        i = rec.n - 1
+        for s in self.sinks:
+            try:
+                s.on_row(rec, i)
+            except Exception:  # noqa: BLE001 - a sink never stops the flight
                 self.sink_errors += 1
 
     # ------------------------------------------------------------------
@@ -481,7 +508,7 @@ class OffboardApp:
             for t in tasks:
                 t.cancel()
             lk.on_state = lk.on_status = lk.on_ack = lk.on_text = lk.on_event = None
-        n = min(self.n_flight, self.rec.n)
+        n = min(self.n_flight, self._n_commanded)      # the rows after the commands stopped are not the scenario's
         wall = ((self._flight_wall1 or 0.0) - (self._flight_wall0 or 0.0)) if self._flight_wall0 else 0.0
         return AppResult(status, message, self.rec, n, list(self.events), lk.counters.as_dict(),
                          np.frombuffer(self.latency, dtype=np.int64).copy(), wall,

@@ -13,7 +13,24 @@ What a log holds (see :mod:`offboard.flightlog.topics`: derived from the records
 * data, at control rate: ``state``, ``reference``, ``controller_wrench``,
   ``observer``, ``energy_tank``, ``rotors``; in simulation also the plant's
   truth ``sim_truth_state|contact|energy|rotors``; ``link_stats`` at the
-  batch rate; logged strings for phase changes and ``sink.log(...)`` events;
+  batch rate; the PX4-standard topics ``vehicle_attitude``,
+  ``vehicle_local_position``, ``vehicle_odometry``, ``actuator_motors``,
+  ``vehicle_status``, ``vehicle_land_detected`` with PX4's fields (from its
+  .msg files) at ``log.px4_topics_hz`` (50 Hz; packed every 0.5 s), see
+  :mod:`offboard.flightlog.px4_topics`;
+* events, as ULog logged messages ('L', syslog levels as PX4 writes them:
+  pyulog's ``logged_messages``, Flight Review's log table): derived from the
+  rows by :mod:`offboard.flightlog.events` (phase changes incl. exit /
+  landing / failsafe, contact lost / regained, tank gate open / closed,
+  saturation episodes with the rotors and the limit each is held at), and
+  every event the flight loop hands to ``on_event(t, level, text)`` (the
+  app: autopilot mode, armed / disarmed, landed / in the air, watchdog and
+  LOST CONTROL trips, operator abort, refusals, errors, AUTO_LAND) or
+  ``sink.log(...)``;
+* rows until disarm: after the app stops commanding (AUTO_LAND accepted, or
+  a failsafe trip) it keeps recording the state and truth with the outputs
+  NaN (not commanded) and phase ``landing`` / ``failsafe``; summaries and
+  replay use the scenario's commanded rows only;
 * parameters: the whole effective Config, flattened (``tank.min_J``; lists
   as ``key_0, key_1...``; bools as int; strings as info);
 * info: ``sys_name``, ``ver_sw`` (git commit), ``ver_sw_release``,
@@ -49,11 +66,17 @@ from flight_logs.tlog import TLogWriter
 from flight_logs.ulog import ULogWriter, _info_payload, _msg
 
 from . import topics as layout
+from .events import EXTRA_PHASES, EventDeriver, phase_names
+from .px4_topics import Px4Topics
 
 __all__ = ["ULogSink", "open_flight_log", "open_tlog", "log_file_name", "config_parameters",
            "software_version"]
 
 _log = logging.getLogger(__name__)
+
+#: the PX4-standard topics are packed every this many seconds of flight (their
+#: fixed cost per call is amortised; a crash loses at most this much of them)
+PX4_BATCH_S = 0.5
 
 # ---------------------------------------------------------------------------
 # naming, version, config as parameters
@@ -208,6 +231,7 @@ def _warm_up(packer: RowPacker, truth) -> None:
     rec = FlightRecord(truth, capacity=1)
     rec.n = 1
     packer.pack(_blocks(rec, packer), 0, 1)
+    return rec
 
 
 def _blocks(rec, packer: RowPacker) -> list:
@@ -259,8 +283,11 @@ class ULogSink:
         self._warn_cb = on_warning if on_warning is not None else _log.warning
         self._warned: set[str] = set()
         self._link_stats = link_stats
-        # phase index len(phases): the loop's own exit hold after the scenario
-        self._phase_names = [p.name for p in scenario.phases] + ["exit"]
+        # phase indices len(phases)...: the loop's exit hold, landing, failsafe
+        self._phase_names = phase_names([p.name for p in scenario.phases])
+        v = cfg.vehicle
+        self._events = EventDeriver(self._phase_names, 1.0 / self.rate_hz, v.rotor_min_thrust_N,
+                                    v.rotor_max_thrust_N, int(math.ceil(cfg.log.saturation_gap_s * self.rate_hz)))
         self._batch = max(1, int(round(batch_s * self.rate_hz)))
         self._rec = None
         self._a = 0              # first row not yet packed
@@ -288,7 +315,7 @@ class ULogSink:
         w.add_info("transport", transport)
         w.add_info("lockstep", int(bool(lockstep)))
         w.add_info("control_rate_hz", self.rate_hz)
-        w.add_info("phase_names", json.dumps(self._phase_names[:-1]))
+        w.add_info("phase_names", json.dumps(self._phase_names[:-len(EXTRA_PHASES)]))
         if sim_truth is not None:
             self._truth_infos(w.add_info)
         w.add_info_multiple("config_toml", config_toml(cfg))
@@ -303,13 +330,17 @@ class ULogSink:
         specs = layout.row_topics(truth)
         topics = [w.add_topic(spec.name, spec.ulog_fields()) for spec in specs]
         self._link_topic = w.add_topic(layout.LINK_TOPIC.name, layout.LINK_TOPIC.ulog_fields())
+        self._px4_a = 0                                  # first row not yet in the PX4 topics
+        self._px4_rows = max(1, int(round(PX4_BATCH_S * self.rate_hz)))
+        self._px4 = Px4Topics(w, len(scenario.phases),
+                              every=max(1, int(round(self.rate_hz / min(cfg.log.px4_topics_hz, self.rate_hz)))))
         cap = self._batch + 1
         plain = [(sp, tp) for sp, tp in zip(specs, topics) if not sp.truth]
         self._packers = {False: RowPacker(*zip(*plain), layout.SOURCES[:-1], cap)}
         if truth is not None:
             self._packers[True] = RowPacker(specs, topics, layout.SOURCES, cap)
         for p in self._packers.values():   # compile / load the kernels now, not at the first row
-            _warm_up(p, truth)
+            self._events.warm(_warm_up(p, truth))
         self._packer = self._packers[bool(sim_truth)]
         self._nan_truth = None
         w.start()
@@ -357,7 +388,9 @@ class ULogSink:
             if rec is not self._rec:
                 if self._rec is not None:
                     self._flush_rows()
+                    self._pack_px4(self._rec, self._a)
                 self._rec, self._a = rec, i
+                self._px4_a = i
                 self._wall0 = time.perf_counter()
                 if i + 1 < self._a + self._batch:
                     self._next = self._a + self._batch - 1
@@ -383,22 +416,25 @@ class ULogSink:
             self._packer = self._packers[self.sim_truth]
             self._truth_infos(lambda k, v: w.info_late(k, v, t_last))
         w.write_packed(self._packer.pack(self._blocks(rec, b), a, b), t_last)
-        ph = rec.phase[a:b]
-        if ph[0] != self._last_phase or ph[-1] != ph[0]:
-            prev = np.r_[self._last_phase, ph[:-1]]
-            names = self._phase_names
-            for j in np.flatnonzero(ph != prev):
-                k = int(ph[j])
-                name = names[k] if 0 <= k < len(names) else f"#{k}"
-                t_us = int(round(float(rec.t[a + j]) * 1e6))
-                w.log("INFO", f"phase {k} {name} at t={t_us / 1e6:.3f} s", t_us)
-            self._last_phase = int(ph[-1])
+        if b - self._px4_a >= self._px4_rows or b < self._px4_a:
+            self._pack_px4(rec, b)
+        out = rec.out[a:b]
+        for t_s, level, text in self._events.rows(rec.t[a:b], rec.phase[a:b], out["observer"]["contact"],
+                                                  out["tank"]["alpha"], out["rotors"]["saturation"],
+                                                  out["rotors"]["thrust_N"]):
+            w.log(level, text, int(round(t_s * 1e6)))
         self._last_t_us = t_last
         w.write(self._link_topic, self._last_t_us, self._link_values())
         self.rows += b - a
         self._a = b
         self._next = b - 1 + self._batch
         self._wall1 = time.perf_counter()
+
+    def _pack_px4(self, rec, b: int) -> None:
+        a = min(self._px4_a, b)
+        for data, t_us in self._px4.pack(rec, a, b):
+            self._writer.write_packed(data, t_us)
+        self._px4_a = b
 
     def set_link_stats(self, provider: Callable[[], Any] | None) -> None:
         """Who answers for the link (the flight session, once it runs)."""
@@ -448,6 +484,15 @@ class ULogSink:
         except Exception as e:   # bad level/time: the writer counts it; anything else is ours
             self._warn("log", f"flight log: cannot log {text!r} ({e!r})")
 
+    def on_event(self, t_s: float, level: int | str, text: str) -> None:
+        """An event of the flight loop (mode, arming, watchdog, abort, errors...)
+        at flight time ``t_s``, as the app hands it to its sinks."""
+        self.log(level, text, t_s)
+        try:
+            self._px4.on_event(text)
+        except Exception as e:
+            self._warn("log", f"flight log: cannot follow the event {text!r} ({e!r})")
+
     # -- end of flight ------------------------------------------------------
     def close(self, summary: dict | None = None) -> None:
         """Write what is pending and close the file (idempotent).  With the
@@ -458,10 +503,17 @@ class ULogSink:
         self._closed = True
         try:
             self._flush_rows()
+            if self._rec is not None and not self._broken:
+                self._pack_px4(self._rec, self._a)
         except Exception as e:
             self._warn("bug", f"flight log: recorder failed at close ({e!r})")
         w = self._writer
         ts = self._last_t_us
+        try:
+            for t_s, level, text in self._events.finish(ts / 1e6):
+                w.log(level, text, int(round(t_s * 1e6)))
+        except Exception as e:
+            self._warn("bug", f"flight log: recorder failed at close ({e!r})")
         if self._rec is not None and self._rec.n:
             w.info_late("end_time_s", float(self._rec.t[self._rec.n - 1]) + 1.0 / self.rate_hz, ts)
         w.info_late("rows", int(self.rows), ts)

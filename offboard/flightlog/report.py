@@ -15,6 +15,7 @@ import numpy as np
 from flight_logs.report import FigureData, compare_summaries
 from flight_logs.report import write_figures as _write_figures
 
+from .events import phase_names
 from .reader import LoggedFlight
 
 __all__ = ["report_text", "write_figures", "figure_data", "list_flights"]
@@ -53,13 +54,13 @@ def report_text(flight: LoggedFlight, summary: dict) -> str:
         lines += ["", f"link       {last('received')} states received, {last('lost')} lost, {last('late')} too late, "
                   f"{last('bad_crc')} bad CRC, {last('bad_signature')} bad signature, {last('bad_packets')} bad in all; "
                   f"state age at command {last('state_age_ms', '{:.1f}')} ms (max {last('max_state_age_ms', '{:.1f}')} ms)"]
-    events = [m for m in flight.messages if not m[2].startswith("phase ")]
+    events = flight.messages
     if events:
         lines += ["", f"events     {len(events)}"]
-        for t, level, text in events[:20]:
+        for t, level, text in events[:60]:
             lines.append(f"  {t:9.3f} s  {level:<8} {text}")
-        if len(events) > 20:
-            lines.append(f"  ... {len(events) - 20} more ('hexa log export' lists them all)")
+        if len(events) > 60:
+            lines.append(f"  ... {len(events) - 60} more ('hexa log export' lists them all)")
     if flight.recorded_summary is not None:
         diffs = compare_summaries(summary, flight.recorded_summary)
         lines.append("")
@@ -84,7 +85,7 @@ def figure_data(flight: LoggedFlight) -> FigureData:
     saturated = (out["rotors"]["saturation"] != 0) | np.any((lam <= v.rotor_min_thrust_N + AT_BOUND_N)
                                                            | (lam >= v.rotor_max_thrust_N - AT_BOUND_N), axis=1)
     d = FigureData(title=flight.scenario_name, rate_hz=flight.rate_hz, t=rec.view("t"), phase=rec.view("phase"),
-                   phase_names=flight.phase_names + ["exit"],      # the loop's exit hold after the scenario
+                   phase_names=phase_names(flight.phase_names),    # + the loop's exit hold, landing, failsafe
                    f_cmd=np.where(track, ref["force_cmd_N"], np.nan), f_est=out["observer"]["force_normal_N"],
                    tank=out["tank"]["energy_J"], port_open=out["tank"]["alpha"] > 0.5, tank_enabled=tk.enabled,
                    tank_min_J=tk.min_J, tank_max_J=tk.max_J, thrust=out["rotors"]["thrust_N"],
@@ -108,8 +109,11 @@ def write_figures(flight: LoggedFlight, out_dir: str | Path) -> list[Path]:
 
 def list_flights(directory: str | Path) -> list[dict]:
     """One entry per ``*.ulg`` in ``directory`` (sorted by name, i.e. start
-    time): file, scenario, duration_s, result (passive/active/n/a), tank_min_J,
-    closed; unreadable files have an ``error``."""
+    time): file, scenario, duration_s, verdict and verdict_reason (the
+    flight's own, from the summary in the log; "no summary" for a log that
+    was not closed), result (passive/active/n/a: the tank's figure; "-"
+    unless the flight completed), tank_min_J, closed; unreadable files have an
+    ``error``; max_generation_J."""
     from flight_logs.summary import passive_label
 
     from .reader import LogError, read_flight, summary_from_log
@@ -120,8 +124,13 @@ def list_flights(directory: str | Path) -> list[dict]:
             f = read_flight(p)
             s = summary_from_log(f)
             label = passive_label(s["passivity"])
-            row.update(scenario=f.scenario_name, duration_s=f.duration_s,
-                       result="n/a" if label is None else label.lower(),
+            rs = f.recorded_summary
+            if rs is None:
+                verdict, why = "no summary", "the flight did not close its log (killed?)"
+            else:
+                verdict, why = rs.get("verdict") or "unknown", rs.get("verdict_reason") or ""
+            row.update(scenario=f.scenario_name, duration_s=f.duration_s, verdict=verdict, verdict_reason=why,
+                       result=("-" if verdict != "completed" else "n/a" if label is None else label.lower()),
                        max_generation_J=s["passivity"]["max_generation_J"],
                        tank_min_J=s["tank"]["min_J"] if f.cfg.tank.enabled else None,
                        closed=f.closed, transport=f.info.get("transport"))
