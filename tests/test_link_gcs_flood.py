@@ -15,7 +15,7 @@ from offboard.config import load_config
 from offboard.mavlink.links import UdpTransport
 from offboard.mission import load_scenario
 from sitl.linked import fly_linked
-from sitl.autopilot.mavlink_server import GCS_BUDGET_DATAGRAMS, GCS_ROUND_S
+from sitl.autopilot.mavlink_server import GCS_BUDGET_DATAGRAMS
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(120)]
 
@@ -74,8 +74,9 @@ def test_mutated_frames_flooding_the_gcs_port_cost_the_offboard_flight_no_period
     received = gcs.rx_packets + gcs.rx_bad_crc + gcs.rx_bad_packets + gcs.rx_truncated + gcs.rx_unknown
     assert sent > 20_000 and received > 1000 and sent > 3 * received                   # a real flood, and the plant did read it
     assert ap.server.gcs_rounds_full > 100                     # ... and held it to its budget
-    wall = res.flight_wall_s + 3.0                             # the flight, the preamble and the landing
-    assert received <= GCS_BUDGET_DATAGRAMS / GCS_ROUND_S * wall  # never more than the budget
+    # never more than the budget per round (counted in rounds, not wall time: a loaded machine
+    # stretches the preamble and the landing)
+    assert ap.server.gcs_datagrams <= GCS_BUDGET_DATAGRAMS * ap.server.gcs_rounds
     # the control link kept serving: the flight completed, no failsafe, the
     # plant's real-time loop kept up (the flooder takes a whole core of this
     # shared 2-core VM: the app answers late more often, up to ~40 % of the

@@ -100,6 +100,8 @@ class MavlinkServer:
         self._gcs_task = None
         self._text_id = 0
         self.gcs_rounds_full = 0      # rounds that hit the GCS budget (input was left for later)
+        self.gcs_rounds = 0           # rounds of the GCS task
+        self.gcs_datagrams = 0        # datagrams (reads) it served
 
     # ------------------------------------------------------------------
     def add_link(self, transport: Transport, kind: str = "onboard", name: str | None = None) -> MavlinkEndpoint:
@@ -146,9 +148,13 @@ class MavlinkServer:
         """Ground-station links: a few datagrams per round, after the control link."""
         while True:
             await asyncio.sleep(GCS_ROUND_S)
+            self.gcs_rounds += 1
             for ls in self.links:
-                if ls.kind == "gcs" and ls.ep.serve(GCS_BUDGET_DATAGRAMS) >= GCS_BUDGET_DATAGRAMS:
-                    self.gcs_rounds_full += 1
+                if ls.kind == "gcs":
+                    n = ls.ep.serve(GCS_BUDGET_DATAGRAMS)
+                    self.gcs_datagrams += n
+                    if n >= GCS_BUDGET_DATAGRAMS:
+                        self.gcs_rounds_full += 1
 
     def close(self) -> None:
         if self._gcs_task is not None:
