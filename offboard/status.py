@@ -141,7 +141,7 @@ def format_status(s: dict) -> str:
 
 def status_main(args: argparse.Namespace) -> int:
     """``hexa status``: prints the status; 0 when an autopilot answered."""
-    url = getattr(args, "connect", "udpin://0.0.0.0:14540")
+    url = getattr(args, "connect", "udpin://127.0.0.1:14540")
     zenoh = url.strip().startswith("zenoh")
     try:
         if zenoh:

@@ -279,3 +279,20 @@ def test_page_draws_live_plots_shows_alerts_and_switches_vehicles(link, tmp_path
     if keep:
         for name in ("dashboard.png", "dashboard_alerts.png"):
             shutil.copy(tmp_path / name, Path(keep) / name)
+
+
+def test_a_connection_that_sends_nothing_is_dropped_and_many_clients_queue(monkeypatch):
+    from offboard.dashboard import server as srv_mod
+    monkeypatch.setattr(srv_mod._Handler, "timeout", 0.5)
+    srv = DashboardServer("127.0.0.1", 0, connect=[f"tcp/127.0.0.1:{free_port()}"]).start()
+    try:
+        assert srv.httpd.request_queue_size >= 100
+        idle = socket.create_connection(("127.0.0.1", srv.port), timeout=5)
+        t0 = time.monotonic()
+        assert idle.recv(1) == b""                      # the server hung up on the idle client
+        assert time.monotonic() - t0 < 4.0
+        idle.close()
+        with urllib.request.urlopen(srv.url, timeout=5) as r:   # and still serves the next one
+            assert r.status == 200
+    finally:
+        srv.close()

@@ -21,7 +21,7 @@ def add_fly_arguments(p: argparse.ArgumentParser, config_args: bool = True) -> a
     """``hexa fly``'s flags; ``config_args=False`` leaves out --scenario,
     --config and --set (for a CLI that declares them itself)."""
     p.add_argument("--connect", required=True, metavar="URL",
-                   help="serial:/dev/ttyACM0:921600, udpin://0.0.0.0:14540, udpout://HOST:PORT")
+                   help="serial:/dev/ttyACM0:921600, udpin://127.0.0.1:14540, udpout://HOST:PORT, zenoh/tcp/HOST:7447")
     if config_args:
         p.add_argument("--scenario", required=True, help="built-in scenario name or TOML file")
         p.add_argument("--config", default=None, help="config TOML on top of the embedded defaults")

@@ -168,6 +168,7 @@ class DashboardHub:
 # --------------------------------------------------------------------------
 
 class _Handler(BaseHTTPRequestHandler):
+    timeout = 15.0                # s: a connection that sends no request (or takes no data) is dropped
     server_version = "hexa-dashboard/1"
     server: "_HTTPServer"
 
@@ -252,6 +253,7 @@ class _Handler(BaseHTTPRequestHandler):
 class _HTTPServer(ThreadingHTTPServer):
     daemon_threads = True
     allow_reuse_address = True
+    request_queue_size = 128      # many browsers at once wait in the kernel's queue, not in SYN retries
 
     def __init__(self, addr, hub: DashboardHub):
         self.hub = hub
