@@ -105,7 +105,7 @@ def test_a_stall_longer_than_the_stall_timeout_stops_the_commands():
     assert res.status == "failsafe", res.message
     assert "stalled" in res.message or "no new state" in res.message
     assert app.stats["max_state_age_ms"] <= cfg.link.max_state_age_s * 1e3
-    assert app.rec.view("t")[-1] < 2.0                        # nothing computed after the stall was commanded
+    assert app.rec.view("t")[res.n_flight - 1] < 2.0          # nothing computed after the stall was commanded
 
 
 def test_link_statistics_reach_the_flight_log_and_its_report(tmp_path):

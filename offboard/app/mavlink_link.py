@@ -153,8 +153,11 @@ class MavlinkAutopilotLink(AutopilotLink):
         elif mid == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             if self._from_target(m):
                 ls = m.landed_state
-                self.landed = (LANDED_ON_GROUND if ls == mav.MAV_LANDED_STATE_ON_GROUND else
-                               LANDED_UNKNOWN if ls == mav.MAV_LANDED_STATE_UNDEFINED else LANDED_IN_AIR)
+                landed = (LANDED_ON_GROUND if ls == mav.MAV_LANDED_STATE_ON_GROUND else
+                          LANDED_UNKNOWN if ls == mav.MAV_LANDED_STATE_UNDEFINED else LANDED_IN_AIR)
+                if landed != self.landed:
+                    self.landed = landed
+                    self._got_status()
         elif mid == mav.MAVLINK_MSG_ID_STATUSTEXT:
             if self._from_target(m):
                 self._on_statustext(m)

@@ -141,6 +141,24 @@ class Px4Topics:
         elif text == "disarmed":
             self.armed_seen = False
 
+    def final(self, t_us: int) -> list[tuple[bytes, int]]:
+        """One last vehicle_status and vehicle_land_detected sample at ``t_us``
+        (after the last row) with what the app said last: the landing and
+        disarm often arrive after the last row was packed."""
+        ts = np.array([t_us], np.uint64)
+        r = self._rows("vehicle_status", 1)
+        r["timestamp"] = ts
+        r["arming_state"] = ARMING_DISARMED if self.armed_seen is False else ARMING_ARMED
+        nav = NAV_STATES.get(self.mode, NAV_AUTO_LAND) if self.mode not in (None, "OFFBOARD") else NAV_AUTO_LAND
+        r["nav_state"] = r["nav_state_user_intention"] = r["nav_state_display"] = nav
+        r["vehicle_type"], r["system_type"] = 1, 13
+        r["system_id"], r["component_id"] = 1, 1
+        s = r
+        r = self._rows("vehicle_land_detected", 1)
+        r["timestamp"] = ts
+        r["landed"] = r["maybe_landed"] = r["ground_contact"] = r["at_rest"] = bool(self.landed)
+        return [(s.tobytes(), t_us), (r.tobytes(), t_us)]
+
     def _rows(self, name, k):
         """k rows of the topic's defaults (a copy of a cached template)."""
         key = (name, k)

@@ -505,6 +505,9 @@ class ULogSink:
             self._flush_rows()
             if self._rec is not None and not self._broken:
                 self._pack_px4(self._rec, self._a)
+                if self._rec.n:
+                    for data, t_us in self._px4.final(int(round(self._rec.t[self._rec.n - 1] * 1e6)) + 1):
+                        self._writer.write_packed(data, t_us)
         except Exception as e:
             self._warn("bug", f"flight log: recorder failed at close ({e!r})")
         w = self._writer

@@ -171,6 +171,14 @@ class MavlinkServer:
         for ls in self.links:
             ls.ep.send(hb)
 
+    def send_landed_state(self) -> None:
+        """EXTENDED_SYS_STATE at once on every link when the land detector
+        changes its mind (PX4 streams it; in lockstep a landing is over in
+        less wall time than one stream period)."""
+        msg = streams.build(self.ap, mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
+        for ls in self.links:
+            ls.ep.send(msg)
+
     def statustext(self, text: str, level: str = "info") -> None:
         self._text_id = self._text_id % 65535 + 1
         msgs = statustext_chunks(text, _SEVERITY.get(level, mav.MAV_SEVERITY_INFO), self._text_id)

@@ -370,12 +370,14 @@ class Autopilot:
                 self._landed_since_us = now
             if not self._landed and now - self._landed_since_us > 300_000:
                 self._landed = True
+                self.server.send_landed_state()
                 if self.armed:
                     self._event("Landing detected")
         else:
             self._landed_since_us = None
             if self._landed and not pl.on_ground:
                 self._landed = False
+                self.server.send_landed_state()
         self.nav.landed = self._landed
         c = self.commander
         if c.armed and c.mode is Mode.AUTO_TAKEOFF and self.nav.takeoff_done(self.x):
