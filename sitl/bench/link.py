@@ -59,14 +59,22 @@ def realtime(rate_hz: float, duration_s: float) -> dict:
     finally:
         plant.terminate()
         out, _ = plant.communicate(timeout=10)
-    m = re.search(r"(\d+) of (\d+) offboard periods answered in time, (\d+) real-time overruns", out or "")
+    return realtime_figures(res, app, out, rate_hz, duration_s)
+
+
+def realtime_figures(res, app, plant_out: str, rate_hz: float, duration_s: float) -> dict:
+    """What a real-time flight against a plant process says about the link:
+    periods answered and missed (from the record), the plant's own count of
+    periods answered in time (from its closing line), and the app's
+    state-in -> command-out latency."""
+    m = re.search(r"(\d+) of (\d+) offboard periods answered in time, (\d+) real-time overruns", plant_out or "")
     in_time, n_per, overruns = (int(m.group(1)), int(m.group(2)), int(m.group(3))) if m else (0, 0, -1)
     lat = res.latency_ns[:res.n_flight] / 1e3
     t = res.record.view("t")[:res.n_flight]
     steps = np.round(np.diff(t) / app.Ts).astype(int) if t.size > 1 else np.zeros(0, int)
     missed = int(np.sum(np.maximum(steps - 1, 0)))
-    periods = int(round(duration_s * rate_hz))
-    return {"rate_hz": rate_hz, "status": res.status, "periods": periods, "answered": int(res.n_flight),
+    return {"rate_hz": rate_hz, "status": res.status, "periods": int(round(duration_s * rate_hz)),
+            "answered": int(res.n_flight),
             "plant_periods_answered_in_time": in_time, "plant_offboard_periods": n_per,
             "in_time_fraction": in_time / n_per if n_per else 0.0, "plant_overruns": overruns,
             "missed_periods": missed,

@@ -15,14 +15,13 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import re
 import subprocess
 import sys
 import time
 
-import numpy as np
 
 from offboard.app.mavlink_link import APP_COMPID, APP_SYSID
+from sitl.bench.link import realtime_figures
 from offboard.app.session import OffboardApp
 from offboard.config import load_config
 from offboard.mission import load_scenario
@@ -52,19 +51,7 @@ def realtime(rate_hz: float = 250.0, duration_s: float = 10.0) -> dict:
     finally:
         plant.terminate()
         out, _ = plant.communicate(timeout=10)
-    m = re.search(r"(\d+) of (\d+) offboard periods answered in time, (\d+) real-time overruns", out or "")
-    in_time, n_per, overruns = (int(m.group(1)), int(m.group(2)), int(m.group(3))) if m else (0, 0, -1)
-    lat = res.latency_ns[:res.n_flight] / 1e3
-    t = res.record.view("t")[:res.n_flight]
-    steps = np.round(np.diff(t) / app.Ts).astype(int) if t.size > 1 else np.zeros(0, int)
-    missed = int(np.sum(np.maximum(steps - 1, 0)))
-    return {"rate_hz": rate_hz, "status": res.status, "periods": int(round(duration_s * rate_hz)),
-            "answered": int(res.n_flight), "missed_periods": missed,
-            "plant_periods_answered_in_time": in_time, "plant_offboard_periods": n_per,
-            "in_time_fraction": in_time / n_per if n_per else 0.0, "plant_overruns": overruns,
-            "latency_median_us": float(np.median(lat)) if lat.size else None,
-            "latency_p99_us": float(np.percentile(lat, 99)) if lat.size else None,
-            "latency_max_us": float(np.max(lat)) if lat.size else None}
+    return realtime_figures(res, app, out, rate_hz, duration_s)
 
 
 def lockstep(transport: str) -> dict:
