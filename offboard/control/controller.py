@@ -425,6 +425,8 @@ def controller_step(cs, meas, ref, sp, model, out):
     for i in range(6):
         lam_c[i] = lam[i] / (1.0 + cs.thrust_scale_delta[i])
     thrust_to_command(lam_c, sp.rotor_max_N, sp.thrust_curve_k, out.rotors.command)
+    for i in range(6):
+        out.rotors.thrust_scale[i] = 1.0 + cs.thrust_scale_delta[i]
     # the tip-moment learning needs the rotors inside their range (a
     # saturated allocation misses W_c, which the estimate would read as a scale)
     cs.saturated_prev = 1.0 if (mask != 0 or scale < 1.0) else 0.0

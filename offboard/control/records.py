@@ -140,6 +140,7 @@ STATE = np.dtype([
     ("learnt_force_N", F8, 3),      # N, learnt model-error force on the UAV, NED
     ("learnt_s", F8),               # s of free-flight learning so far
     ("thrust_scale_delta", F8, 6),  # 1, learnt thrust scale of each rotor minus 1 (in contact)
+    ("hover_thrust", F8, 6),        # N, modelled rotor thrusts the free-flight learning saw (low-passed like W_l)
     ("saturated_prev", FLAG),       # 1: the last allocation saturated or the tracking wrench was scaled
 ], align=True)
 
@@ -179,6 +180,7 @@ OUTPUTS = np.dtype([
         ("thrust_N", F4, 6),             # N, allocated rotor thrusts lambda
         ("command", F8, 6),              # 1, normalised rotor commands in [0, 1] (SET_ACTUATOR_CONTROL_TARGET)
         ("saturation", FLAG),            # bitmask of rotors held at a thrust limit (bit i: rotor i+1)
+        ("thrust_scale", F4, 6),         # 1, learnt thrust per command of each rotor relative to the thrust curve
     ]),
 ], align=True)
 

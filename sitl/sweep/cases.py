@@ -37,10 +37,18 @@ def _set(key: str, v) -> str:
     return f"{key}={toml_value(v)}"
 
 
-def environment_overrides(values: dict, sc: Scenario, model_vehicle) -> list[str]:
+def spread_factors(amplitude: float, draw: int, sample_seed: int) -> list:
+    """Six rotor thrust factors uniform in [1 - amplitude, 1 + amplitude],
+    from a generator seeded with (the sweep's seed, draw)."""
+    rng = np.random.default_rng([int(sample_seed), int(draw)])
+    return [round_value(float(x)) for x in 1.0 + float(amplitude) * rng.uniform(-1.0, 1.0, 6)]
+
+
+def environment_overrides(values: dict, sc: Scenario, model_vehicle, sample_seed: int = 0) -> list[str]:
     """The overrides that realise one environment on scenario ``sc`` (the
     base scenario, before any override).  ``values`` maps PARAMS names (None:
-    not applied) and raw keys to values."""
+    not applied) and raw keys to values; ``sample_seed`` is the sweep's seed
+    (drawn spreads depend on it)."""
     out = []
     walls = list(range(len(sc.walls)))
     cw = sc.contact_wall
@@ -123,6 +131,15 @@ def environment_overrides(values: dict, sc: Scenario, model_vehicle) -> list[str
     if any(c is not None for c in com):
         out.append(_set("scenario.plant.com_offset_m", _vec([c or 0.0 for c in com])))
     kr = [values.get(f"rotor_{i}_thrust_factor") for i in range(1, 7)]
+    amp, draw = values.get("rotor_spread"), values.get("rotor_spread_draw")
+    if (amp is None) != (draw is None):
+        raise ConfigError("sweep: rotor_spread and rotor_spread_draw go together")
+    if amp is not None:
+        if any(k is not None for k in kr):
+            raise ConfigError("sweep: rotor_spread and rotor_N_thrust_factor exclude each other")
+        if not 0.0 <= float(amp) < 1.0:
+            raise ConfigError(f"sweep: rotor_spread = {amp!r} must be in [0, 1)")
+        kr = spread_factors(float(amp), int(draw), sample_seed)
     if any(k is not None for k in kr):
         out.append(_set("scenario.plant.rotor_thrust_factors", _vec([1.0 if k is None else k for k in kr])))
     wn, we = values.get("wind_north_m_s"), values.get("wind_east_m_s")
@@ -207,7 +224,7 @@ def make_cases(spec: Spec) -> list[Case]:
     model = effective_config(cfg0, base).vehicle
     cases = []
     for e, (vals, seed) in enumerate(environments(spec)):
-        common = list(spec.sets) + environment_overrides(vals, base, model) + [f"sim.seed={seed}"]
+        common = list(spec.sets) + environment_overrides(vals, base, model, spec.seed) + [f"sim.seed={seed}"]
         # the scenario once per environment: the groups differ only in [config]
         sc_env = load_scenario(spec.scenario, to_scenario_sets(common))
         for g in spec.groups:

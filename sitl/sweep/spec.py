@@ -62,6 +62,10 @@ PARAMS = {
        for a in "xyz"},
     **{f"rotor_{i}_thrust_factor": ParamDoc("1", f"thrust per command of rotor {i} relative to the thrust curve", 1.0)
        for i in range(1, 7)},
+    "rotor_spread": ParamDoc("1", "with rotor_spread_draw: every rotor's thrust factor drawn uniform in "
+                             "[1 - this, 1 + this]", None),
+    "rotor_spread_draw": ParamDoc("", "which draw of rotor_spread: the factors come from a generator seeded with "
+                                  "(the sweep's seed, this), so --holdout flies other spreads", None),
     "wind_north_m_s": ParamDoc("m/s", "steady wind towards north (NED x); needs scenario.plant.drag_coefficient_N_s2_m2", 0.0),
     "wind_east_m_s": ParamDoc("m/s", "steady wind towards east (NED y)", 0.0),
 }
