@@ -145,7 +145,7 @@ def validate_plant(p: PlantConfig, prefix: str = "scenario.plant.") -> PlantConf
 
 @dataclass(frozen=True)
 class ControllerConfig:
-    rate_hz: float = _f(250.0, "Hz", "control rate (the paper's experiment ran at 100 Hz)", lambda v: None if 10 <= v <= 2000 else "must be in [10, 2000]")
+    rate_hz: float = _f(250.0, "Hz", "control rate (the paper's experiment ran at 100 Hz); below 100 Hz the sampled loop is not passive (50 Hz: 1.7 mJ generated in paper-sim) and 25 Hz flips the vehicle", lambda v: None if 100 <= v <= 2000 else "must be in [100, 2000] (below 100 Hz the sampled loop is measured non-passive)")
     stiffness_translational_N_m: list = _fl([15.0, 15.0, 30.0], "N/m", "K_t, spring between E and C, in C", spd_matrix)
     stiffness_rotational_Nm_rad: list = _fl([4.0, 4.0, 4.0], "N m/rad", "K_R (the paper's orientational stiffness; G_o = 1/2 tr(K_R) I - K_R)", spd_matrix)
     damping_translational_Ns_m: list = _fl([10.0, 10.0, 10.0], "N s/m", "K_d linear part, body frame", both(length(3), all_positive))
@@ -183,7 +183,7 @@ class TankConfig:
     min_J: float = _f(5.0, "J", "E^-: below it the tank detaches the ports", positive)
     max_J: float = _f(150.0, "J", "E^+: the energy budget, no filling above", positive)
     hysteresis_J: float = _f(0.5, "J", "alpha re-opens only above E^- + this", non_negative)
-    eta1: float = _f(0.5, "1", "eta_1: share of the damper's dissipation routed to the tank", lambda v: None if 0 < v <= 1 else "must be in (0, 1]")
+    eta1: float = _f(0.5, "1", "eta_1: share of the damper's dissipation routed to the tank; above 0.85 the rotors' lag makes the booked dissipation exceed the real one (0.9 at 100 Hz, 0.98 at 250 Hz measured non-passive in paper-sim)", lambda v: None if 0 < v <= 0.85 else "must be in (0, 0.85] (above, the rotors' lag makes the damper credit more than it dissipates: measured non-passive)")
     eta2: float = _f(1.0, "1", "eta_2: share of the observer's dissipation routed to the tank (paper topology)", lambda v: None if 0 < v <= 1 else "must be in (0, 1]")
     safety_factor: float = _f(2.0, "1", "predictive gate: the tank must hold this many times the next period's expected draw", lambda v: None if v >= 1 else "must be >= 1")
     booking_time_constant_s: float = _f(0.3, "s", "the tank port is booked with the fused twist, pulled towards the fused pose with this time constant (noise-robust and drift-free)", positive)

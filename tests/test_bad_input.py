@@ -32,10 +32,12 @@ def cases():
     return [
         ("unknown config key", SIM + ["--set", "tank.bogus=1"], "tank.bogus"),
         ("unknown section", SIM + ["--set", "nosuch.key=1"], "nosuch"),
-        ("eta out of (0, 1]", SIM + ["--set", "tank.eta1=1.5"], "tank.eta1"),
+        ("eta above 1", SIM + ["--set", "tank.eta1=1.5"], "tank.eta1"),
         ("set without =", SIM + ["--set", "tank.eta1"], "KEY=VALUE"),
         ("set of a bad type", SIM + ["--set", "controller.rate_hz=fast"], "controller.rate_hz"),
         ("rate zero", SIM + ["--set", "controller.rate_hz=0"], "controller.rate_hz"),
+        ("rate below the passive envelope", SIM + ["--set", "controller.rate_hz=50"], "controller.rate_hz"),
+        ("eta1 above the passive envelope", SIM + ["--set", "tank.eta1=0.9"], "tank.eta1"),
         ("stiffness not positive definite", SIM + ["--set", "controller.stiffness_translational_N_m=[10, -1, 10]"],
          "stiffness_translational"),
         ("rotor limit below hover", SIM + ["--set", "vehicle.rotor_max_thrust_N=3"], "rotor_max_thrust_N"),

@@ -1,5 +1,7 @@
 """The paper's claims, closed in-process: force tracking into a wall, the
 tank's bounds in discrete time, passivity with the tank and its loss without."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -34,6 +36,26 @@ def test_with_the_tank_paper_sim_is_passive_at_100_and_250_Hz(rate):
     r = fly([f"controller.rate_hz={rate}"])
     assert r.summary["passivity"]["max_generation_J"] <= 1e-3      # over any interval
     assert r.summary["passivity"]["active_generation_s"] == 0.0
+
+
+def test_the_corner_of_the_accepted_envelope_is_passive():
+    """The config accepts controller.rate_hz >= 100 and tank.eta1 <= 0.85:
+    the slowest rate with the largest damper credit is still passive on every
+    interval (the plant's energies are the referee)."""
+    r = fly(["controller.rate_hz=100", "tank.eta1=0.85"])
+    assert r.summary["passivity"]["max_generation_J"] <= 1e-3
+    assert r.summary["passivity"]["active_generation_s"] == 0.0
+
+
+def test_a_damper_credit_beyond_the_envelope_is_not_passive():
+    """Why the config stops eta1 at 0.85: the rotors' lag makes the booked
+    damper dissipation larger than the real one, so crediting nearly all of it
+    lets the tank generate energy (the plant's energies show it)."""
+    cfg = load_config()
+    cfg = dataclasses.replace(cfg, controller=dataclasses.replace(cfg.controller, rate_hz=100.0),
+                              tank=dataclasses.replace(cfg.tank, eta1=0.95))   # past validation on purpose
+    r = run_inproc(cfg, load_scenario("paper-sim"))
+    assert r.summary["passivity"]["max_generation_J"] > 1e-3
 
 
 def test_without_the_tank_active_generation_appears_in_the_sinusoid_phase():
