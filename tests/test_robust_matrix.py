@@ -1,0 +1,70 @@
+"""Issue 13's target matrix (`hexa sweep fault-matrix`) and the physical
+envelope it runs into, judged from the plant's truth and the airframe's
+geometry -- never from the controller's own estimate."""
+import numpy as np
+import pytest
+
+from offboard.airframe import Airframe
+from offboard.config import load_config
+from offboard.mission import load_scenario
+from sitl.inproc import run_inproc
+from sitl.sweep.cases import make_cases
+from sitl.sweep.spec import load_spec
+
+
+def _plant(case, key):
+    pre = f"scenario.plant.{key}="
+    return next(o[len(pre):] for o in case.overrides if o.startswith(pre))
+
+
+def test_the_fault_matrix_flies_every_target_combination_and_the_holdout_other_spreads():
+    tune = make_cases(load_spec("fault-matrix"))
+    hold = make_cases(load_spec("fault-matrix", holdout=True))
+    assert len(tune) == len(hold) == 6 * 2 * 4 * 3
+    combos = {(c.values["scenario.plant.weak_rotor"], c.values["mass_error"],
+               tuple(c.values["scenario.plant.com_offset_m"]), c.values["rotor_spread_draw"]) for c in tune}
+    assert len(combos) == len(tune)
+    for c in tune + hold:
+        assert "scenario.plant.weak_rotor_factor=0.8" in c.overrides
+        assert "scenario.plant.battery_sag_per_min=0.1875" in c.overrides      # 10 % by the end of the 32 s
+        k = np.array(eval(_plant(c, "rotor_thrust_factors")))
+        assert k.shape == (6,) and np.all(np.abs(k - 1.0) <= 0.1)
+        assert np.linalg.norm(c.values["scenario.plant.com_offset_m"]) == pytest.approx(0.02)
+        assert float(_plant(c, "mass_kg")) in (pytest.approx(1.36), pytest.approx(1.84))
+    spreads = lambda cs: {_plant(c, "rotor_thrust_factors") for c in cs}
+    assert len(spreads(tune)) == 3 and not spreads(tune) & spreads(hold)     # held-out spreads never tuned on
+
+
+def _static_rotor_thrusts(mass_kg, com_m, push_N):
+    """True rotor thrusts that hold the vehicle level against the wall with
+    push_N along body x at the tool tip (the allocation matrix is square:
+    the answer is unique, whatever the controller does)."""
+    cfg = load_config()
+    v, c = cfg.vehicle, cfg.controller
+    a = Airframe.from_params(v.tilt_deg, v.arm_length_m, v.drag_ratio_m, v.spin, v.rotor_max_thrust_N,
+                             v.thrust_curve_k, c.allocation_weights, v.rotor_min_thrust_N)
+    fg = np.array([0.0, 0.0, mass_kg * v.gravity_m_s2])
+    fc = np.array([-push_N, 0.0, 0.0])
+    tau = np.cross(com_m, fg) + np.cross(np.asarray(v.tool_offset_m, float), fc)
+    return np.linalg.solve(a.M, -np.r_[tau, fg + fc])
+
+
+@pytest.mark.parametrize("com", [[0.02, 0.0, 0.0], [-0.02, 0.0, 0.0], [0.0, 0.02, 0.0], [0.0, -0.02, 0.0]])
+def test_a_15_percent_lighter_vehicle_with_its_com_2cm_off_cannot_push_8_N_level(com):
+    """Outside the physics, not the controller: one of the rotors unloaded
+    by the push (2 or 5) would need negative thrust; 15 % heavier it is fine."""
+    assert _static_rotor_thrusts(1.36, np.array(com), 8.0).min() < -0.05
+    assert _static_rotor_thrusts(1.84, np.array(com), 8.0).min() > 0.5
+
+
+def test_the_lighter_vehicle_pushing_8_N_holds_the_unloaded_rotor_at_zero_and_falls_short():
+    """Truth of a flight in that corner: the rotor the statics say goes
+    negative sits at zero thrust and the wall sees less than 8 N."""
+    res = run_inproc(load_config(), load_scenario("paper-experiment", [
+        "scenario.plant.mass_kg=1.36", "scenario.plant.com_offset_m=[0.0, 0.02, 0.0]"]))
+    r, n = res.record, res.record.n
+    late = r.t[:n] > 28.0                                  # the 8 N step, settled
+    lam = r.truth["rotors"]["thrust_N"][:n][late]
+    assert _static_rotor_thrusts(1.36, np.array([0.0, 0.02, 0.0]), 8.0)[1] < 0.0     # rotor 2
+    assert np.median(lam[:, 1]) < 0.05
+    assert np.mean(r.truth["contact"]["normal_force_N"][:n][late]) < 7.8
