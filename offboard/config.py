@@ -156,6 +156,10 @@ class ControllerConfig:
     model_learning_max_force_N: float = _f(4.0, "N", "bound of the learnt force (~25 % of the weight); a larger residual is a contact, not a model error: learning pauses", positive)
     model_learning_max_torque_Nm: float = _f(0.6, "N m", "bound of the learnt torque (a 2 cm CoM offset is ~0.3 N m)", positive)
     thrust_scale_time_constant_s: float = _f(2.0, "s", "while tracking a contact (after a free-flight learning), each rotor's thrust scale (battery sag, spread) is learnt with this time constant from the estimated moment about the tool tip (a point contact exerts none) and divided out of its command; 0: off", non_negative)
+    thrust_scale_identification_ridge_N2: float = _f(1.0, "N^2", "at the end of the free phases (tare = true) each rotor's thrust scale and a constant model-error wrench are solved by least squares from the learning window (residual = M diag(lambda) (1 - s) + c); this ridge per sample keeps the scales at 1 along directions the flight did not excite (a common scale is a mass error: left to W_l); 0: off", non_negative)
+    thrust_scale_common_gain: float = _f(1.0, "1", "after the free-flight identification, the in-contact learning corrects only a common scale (the battery), at this fraction of thrust_scale_time_constant_s's rate; 0: the identified sag model alone", non_negative)
+    battery_sag_identification: bool = _f(False, "", "the free-flight identification also fits a battery sag linear in the time since start (every scale falls by the same fraction per second), told from a mass error by its growth, and extrapolates it in contact")
+    thrust_scale_median_prior: bool = _f(True, "", "the common level of the identified scales (which free flight cannot tell from a mass error) puts the median rotor on the thrust curve; false: their mean")
     allocation_weights: list = _fl([10.0, 10.0, 10.0, 1.0, 1.0, 3.0], "1", "priority when rotors saturate: tau_x,y,z, f_x,y,z (FRD)", both(length(6), all_positive))
 
 

@@ -30,6 +30,14 @@ from .observer import momentum_drift, observer_energy, observer_port_input, obse
 from .spring import spring_energy, spring_wrench
 from .tank import tank_credit, tank_debit, tank_gate
 
+#: bounds of a learnt rotor thrust scale (1 +- this) and of the identified
+#: battery sag (a fraction of the thrust per second)
+SCALE_MAX = 0.4
+SAG_MAX_1_S = 0.01
+#: the identification's ridge along the common direction of the scales, times the ridge
+COMMON_PENALTY = 1e6
+
+
 @njit
 def _rtr(A, B):
     """A^T B for 3x3."""
@@ -66,6 +74,138 @@ def _put_wrench(rec, W):
     for i in range(3):
         rec.torque[i] = W[i]
         rec.force[i] = W[3 + i]
+
+
+@njit
+def _scale_id_accumulate(cs, M, W_hat, Wl):
+    """One free-flight sample of the thrust-scale identification.  What the
+    estimate shows besides the learnt W_l is, with rotor j giving
+    s_j (1 - rho t) x the thrust curve (t: time since start),
+        y = M diag(lambda) e + rho t M lambda + c,   e_j = 1 - s_j,
+    c a constant model-error wrench (mass, CoM offset, steady wind).  Only
+    the normal equations' sums are kept."""
+    lam = cs.rotor_thrust
+    t = cs.id_t
+    y = np.empty(6)
+    for i in range(6):
+        y[i] = W_hat[i] - Wl[i]
+    ml = mv(M, lam)
+    mtml = np.empty(6)
+    cs.id_n += 1.0
+    mly = 0.0
+    mm2 = 0.0
+    for i in range(6):
+        mly += ml[i] * y[i]
+        mm2 += ml[i] * ml[i]
+    for j in range(6):
+        mty = 0.0
+        acc = 0.0
+        for i in range(6):
+            mty += M[i, j] * y[i]
+            acc += M[i, j] * ml[i]
+        mtml[j] = acc
+        cs.id_sl[j] += lam[j]
+        cs.id_sy[j] += y[j]
+        cs.id_sly[j] += lam[j] * mty
+        cs.id_stml[j] += t * ml[j]
+        cs.id_stlmml[j] += t * lam[j] * mtml[j]
+        for k in range(6):
+            cs.id_sll[j, k] += lam[j] * lam[k]
+    cs.id_sttmm += t * t * mm2
+    cs.id_stmly += t * mly
+
+
+@njit
+def _scale_id_solve(cs, M, R, ridge, lim_t, sag, median_prior):
+    """Ridge least squares for (c, e, rho) over the free phases, then: rotor
+    j's scale s_j (1 - rho t) from here on (the allocation then delivers the
+    wrench it asked for) and W_l = -c (the rest of the model error).  The
+    ridge (per sample, on e only) leaves e = 0 along directions the flight
+    did not excite -- in particular the common one, which a mass error
+    cannot be told from; rho is told from a mass by its growth in time."""
+    n = cs.id_n
+    N = 13
+    A = np.zeros((N, N))
+    b = np.empty(N)
+    MtM = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for k in range(6):
+                acc += M[k, i] * M[k, j]
+            MtM[i, j] = acc
+    for i in range(6):
+        A[i, i] = n
+        b[i] = cs.id_sy[i]
+        b[6 + i] = cs.id_sly[i]
+        A[i, 12] = cs.id_stml[i]
+        A[12, i] = cs.id_stml[i]
+        A[6 + i, 12] = cs.id_stlmml[i]
+        A[12, 6 + i] = cs.id_stlmml[i]
+        for j in range(6):
+            A[i, 6 + j] = M[i, j] * cs.id_sl[j]
+            A[6 + j, i] = A[i, 6 + j]
+            A[6 + i, 6 + j] = MtM[i, j] * cs.id_sll[i, j]
+        A[6 + i, 6 + i] += ridge * n
+        # a common scale is a mass error in free flight (both enter as
+        # m / s): keep it out of e, W_l holds it
+        for j in range(6):
+            A[6 + i, 6 + j] += COMMON_PENALTY * ridge * n / 6.0
+    A[12, 12] = cs.id_sttmm if sag else cs.id_sttmm + 1e12
+    b[12] = cs.id_stmly
+    # Cholesky (A is symmetric positive definite: n I and the ridge)
+    L = np.zeros((N, N))
+    for i in range(N):
+        for j in range(i + 1):
+            acc = A[i, j]
+            for k in range(j):
+                acc -= L[i, k] * L[j, k]
+            if i == j:
+                if acc <= 1e-12:
+                    # nothing to solve from: the scales stay on the thrust curve
+                    for m in range(6):
+                        cs.id_scale0[m] = 1.0
+                    cs.id_done = 1.0
+                    return
+                L[i, i] = np.sqrt(acc)
+            else:
+                L[i, j] = acc / L[j, j]
+    z = np.empty(N)
+    for i in range(N):
+        acc = b[i]
+        for k in range(i):
+            acc -= L[i, k] * z[k]
+        z[i] = acc / L[i, i]
+    th = np.empty(N)
+    for i in range(N - 1, -1, -1):
+        acc = z[i]
+        for k in range(i + 1, N):
+            acc -= L[k, i] * th[k]
+        th[i] = acc / L[i, i]
+    # The common level: the scales' mean is a mass error to the data, so
+    # the ridge kept it at zero; a prior places it instead -- most rotors
+    # are as the thrust curve says, so the median rotor is set nominal (one
+    # weak rotor then shows whole, not shared).  A common shift d of the
+    # scales moves d x (M mean lambda) between the scales and W_l.
+    if median_prior:
+        e = th[6:12].copy()
+        es = np.sort(e)
+        d = 0.5 * (es[2] + es[3])
+        for j in range(6):
+            th[6 + j] = e[j] - d
+        for i in range(6):
+            acc = 0.0
+            for j in range(6):
+                acc += M[i, j] * cs.id_sl[j] / n
+            th[i] += d * acc
+    for j in range(6):
+        cs.id_scale0[j] = min(1.0 + SCALE_MAX, max(1.0 - SCALE_MAX, 1.0 - th[6 + j]))
+    cs.id_sag_1_s = min(SAG_MAX_1_S, max(0.0, th[12]))
+    fI = mv(R, th[3:6])
+    for i in range(3):
+        cs.learnt_torque_Nm[i] = min(lim_t, max(-lim_t, -th[i]))
+        cs.learnt_force_N[i] = -fI[i]
+    cs.id_done = 1.0
 
 
 @njit
@@ -204,6 +344,14 @@ def controller_step(cs, meas, ref, sp, model, out):
     for i in range(6):
         W_hat[i] = Ko[i] * (P_hat[i] - P[i])
 
+    cs.id_t += Ts
+    if cs.id_done > 0.5 and sp.scale_id_ridge_N2 > 0.0:
+        # the identified scales, the battery sagging on since (the in-contact
+        # learning below corrects what the sag model misses)
+        kb = max(0.5, 1.0 - cs.id_sag_1_s * cs.id_t)
+        for j in range(6):
+            cs.thrust_scale_delta[j] = cs.id_scale0[j] * kb * (1.0 + cs.id_common) - 1.0
+
     # -- model-error learning (tool free) -------------------------------------
     # What the estimate shows in free flight is the model's error (mass,
     # CoM, rotor spread, battery, steady wind): learnt into the observer's
@@ -224,6 +372,13 @@ def controller_step(cs, meas, ref, sp, model, out):
             if nf > sp.learn_max_N:
                 for i in range(3):
                     cs.learnt_force_N[i] *= sp.learn_max_N / nf
+            if sp.scale_id_ridge_N2 > 0.0 and cs.id_done < 0.5 and cs.learnt_s >= 2.0 * sp.learn_tc_s:
+                # (after W_l has settled: the lift-off, feet still loaded, is not a model error)
+                _scale_id_accumulate(cs, M, W_hat, Wl)
+    elif (sp.learn_tc_s > 0.0 and sp.scale_id_ridge_N2 > 0.0 and cs.id_done < 0.5 and ref.tare < 0.5
+          and cs.id_n > 0.0 and cs.id_n * Ts >= 3.0 * sp.learn_tc_s):
+        # the free phases are over: solve the rotors' scales once
+        _scale_id_solve(cs, M, R, sp.scale_id_ridge_N2, sp.learn_max_Nm, sp.sag_id > 0.5, sp.median_prior > 0.5)
 
     # -- command frame: a move is paid by the tank (or held) ----------------
     pE = p + mv(R, r_tip)
@@ -357,13 +512,29 @@ def controller_step(cs, meas, ref, sp, model, out):
             for i in range(3):
                 A[i, j] = mt[i]
                 nA += mt[i] * mt[i]
-        if nA > 1e-6:
+        if nA > 1e-6 and cs.id_done > 0.5:
+            # the rotors' scales were identified in free flight: what changes
+            # in contact is the battery, common to all -- one factor, whose
+            # column is the sum of the rotors'
+            ks = min(1.0, Ts / sp.scale_tc_s)
+            a0 = 0.0
+            a1 = 0.0
+            a2 = 0.0
+            for j in range(6):
+                a0 += A[0, j]
+                a1 += A[1, j]
+                a2 += A[2, j]
+            na = a0 * a0 + a1 * a1 + a2 * a2
+            if na > 1e-6 and sp.scale_common_gain > 0.0:
+                g = (a0 * me[0] + a1 * me[1] + a2 * me[2]) / na
+                cs.id_common = min(SCALE_MAX, max(-SCALE_MAX, cs.id_common + sp.scale_common_gain * ks * g * (1.0 + cs.id_common)))
+        elif nA > 1e-6:
             ks = min(1.0, Ts / sp.scale_tc_s)
             for j in range(6):
                 # step normalised per rotor: ||A||^2 / 6
                 g = (A[0, j] * me[0] + A[1, j] * me[1] + A[2, j] * me[2]) / nA * 6.0
                 sc1 = cs.thrust_scale_delta[j]
-                cs.thrust_scale_delta[j] = min(0.25, max(-0.25, sc1 + ks * g * (1.0 + sc1)))
+                cs.thrust_scale_delta[j] = min(SCALE_MAX, max(-SCALE_MAX, sc1 + ks * g * (1.0 + sc1)))
     if track:
         integ_c = integ + sp.ki_1_s * err * Ts
         lim = sp.integrator_max_N
@@ -571,6 +742,10 @@ class Controller:
         sp["learn_max_N"] = c.model_learning_max_force_N
         sp["learn_max_Nm"] = c.model_learning_max_torque_Nm
         sp["scale_tc_s"] = c.thrust_scale_time_constant_s
+        sp["scale_id_ridge_N2"] = c.thrust_scale_identification_ridge_N2
+        sp["scale_common_gain"] = c.thrust_scale_common_gain
+        sp["sag_id"] = 1.0 if c.battery_sag_identification else 0.0
+        sp["median_prior"] = 1.0 if c.thrust_scale_median_prior else 0.0
         self.state = rc.new(rc.STATE)
         self.out = rc.new(rc.OUTPUTS)
         self.tank_enabled = bool(tk.enabled)

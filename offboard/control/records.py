@@ -94,6 +94,10 @@ PARAMETERS = np.dtype([
     ("learn_tc_s", F8),               # s, time constant of the free-flight model-error learning (0: off)
     ("learn_max_N", F8),              # N, bound of the learnt force (a larger residual is a contact: paused)
     ("learn_max_Nm", F8),             # N m, bound of the learnt torque
+    ("scale_id_ridge_N2", F8),        # N^2, ridge per sample of the free-flight thrust-scale identification (0: off)
+    ("scale_common_gain", F8),        # 1, gain of the in-contact common-scale correction after the identification (0: off)
+    ("median_prior", FLAG),           # 1: the identified scales' common level puts the median rotor on the thrust curve
+    ("sag_id", FLAG),                 # 1: the identification includes a battery sag linear in time
     ("scale_tc_s", F8),               # s, time constant of the in-contact rotor thrust-scale learning (0: off)
 ], align=True)
 
@@ -140,7 +144,20 @@ STATE = np.dtype([
     ("learnt_force_N", F8, 3),      # N, learnt model-error force on the UAV, NED
     ("learnt_s", F8),               # s of free-flight learning so far
     ("thrust_scale_delta", F8, 6),  # 1, learnt thrust scale of each rotor minus 1 (in contact)
-    ("hover_thrust", F8, 6),        # N, modelled rotor thrusts the free-flight learning saw (low-passed like W_l)
+    ("id_n", F8),                   # samples in the free-flight thrust-scale identification
+    ("id_sl", F8, 6),               # N, their sum of modelled rotor thrusts lambda
+    ("id_sll", F8, (6, 6)),         # N^2, sum of lambda lambda^T
+    ("id_sy", F8, 6),               # sum of the residual wrench y (estimate without W_l)
+    ("id_sly", F8, 6),              # sum of lambda * (M^T y)
+    ("id_done", FLAG),              # 1 once the identification was solved (at the end of the free phases)
+    ("id_t", F8),                   # s, time since the controller started (the battery's age in the sag model)
+    ("id_stml", F8, 6),             # sum of t M lambda (the sag column)
+    ("id_stlmml", F8, 6),           # sum of t lambda * (M^T M lambda)
+    ("id_sttmm", F8),               # sum of t^2 |M lambda|^2
+    ("id_stmly", F8),               # sum of t (M lambda) . y
+    ("id_scale0", F8, 6),           # 1, identified thrust scale of each rotor at t = 0
+    ("id_common", F8),              # 1, common thrust-scale correction learnt in contact (tip moment) after the identification
+    ("id_sag_1_s", F8),             # 1/s, identified battery sag: every scale falls by this fraction per second
     ("saturated_prev", FLAG),       # 1: the last allocation saturated or the tracking wrench was scaled
 ], align=True)
 
