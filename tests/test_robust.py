@@ -92,11 +92,13 @@ def test_rotor_5_weak_with_every_target_fault_delivers_the_commanded_force():
 
 def test_the_weak_rotor_s_identified_scale_is_within_5_percent_of_the_plant_s():
     """The scale the controller divides out of rotor 5's command against the
-    plant's thrust per command at that moment (spread x 80 % x battery)."""
+    plant's thrust per command at that moment (spread x 80 % x battery),
+    from 3 s into the regulate phase (the in-contact battery factor, time
+    constant 2 s, has settled; at the contact's start it reads 1.05)."""
     _, _, rec = _fly_record(tuple(WEAK5))
     n = rec.n
     t = rec.t[:n]
-    reg = (t > 17.0) & (t < 32.0)
+    reg = (t > 20.0) & (t < 32.0)
     true5 = SPREAD[4] * 0.8 * (1.0 - 0.1875 / 60.0 * t[reg])
     ratio = rec.out["rotors"]["thrust_scale"][:n][reg, 4] / true5
     assert np.all(np.abs(ratio - 1.0) <= 0.05), (ratio.min(), ratio.max())

@@ -34,8 +34,6 @@ from .tank import tank_credit, tank_debit, tank_gate
 #: battery sag (a fraction of the thrust per second)
 SCALE_MAX = 0.4
 SAG_MAX_1_S = 0.01
-#: the identification's ridge along the common direction of the scales, times the ridge
-COMMON_PENALTY = 1e6
 
 
 @njit
@@ -121,8 +119,11 @@ def _scale_id_solve(cs, M, R, ridge, lim_t, sag, median_prior):
     j's scale s_j (1 - rho t) from here on (the allocation then delivers the
     wrench it asked for) and W_l = -c (the rest of the model error).  The
     ridge (per sample, on e only) leaves e = 0 along directions the flight
-    did not excite -- in particular the common one, which a mass error
-    cannot be told from; rho is told from a mass by its growth in time."""
+    did not excite.  The common direction of e is free in the fit: a mass
+    error enters the free flight exactly like a common scale (m a = s F),
+    its inertial share during the climb and approach included, so it is fit
+    there and then handed to W_l by the median prior.  rho (optional) is
+    told from a mass by its growth in time."""
     n = cs.id_n
     N = 13
     A = np.zeros((N, N))
@@ -147,10 +148,6 @@ def _scale_id_solve(cs, M, R, ridge, lim_t, sag, median_prior):
             A[6 + j, i] = A[i, 6 + j]
             A[6 + i, 6 + j] = MtM[i, j] * cs.id_sll[i, j]
         A[6 + i, 6 + i] += ridge * n
-        # a common scale is a mass error in free flight (both enter as
-        # m / s): keep it out of e, W_l holds it
-        for j in range(6):
-            A[6 + i, 6 + j] += COMMON_PENALTY * ridge * n / 6.0
     A[12, 12] = cs.id_sttmm if sag else cs.id_sttmm + 1e12
     b[12] = cs.id_stmly
     # Cholesky (A is symmetric positive definite: n I and the ridge)
