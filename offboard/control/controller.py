@@ -75,13 +75,14 @@ def _put_wrench(rec, W):
 
 
 @njit
-def _scale_id_accumulate(cs, M, W_hat, Wl):
+def _scale_id_accumulate(cs, M, W_hat, Wl, vb):
     """One free-flight sample of the thrust-scale identification.  What the
     estimate shows besides the learnt W_l is, with rotor j giving
     s_j (1 - rho t) x the thrust curve (t: time since start),
-        y = M diag(lambda) e + rho t M lambda + c,   e_j = 1 - s_j,
-    c a constant model-error wrench (mass, CoM offset, steady wind).  Only
-    the normal equations' sums are kept."""
+        y = M diag(lambda) e + rho t M lambda + c + (0, b * v),   e_j = 1 - s_j,
+    c a constant model-error wrench (mass, CoM offset, steady wind), b the
+    drag's change with the body velocity v.  Only the normal equations'
+    sums are kept."""
     lam = cs.rotor_thrust
     t = cs.id_t
     y = np.empty(6)
@@ -111,11 +112,22 @@ def _scale_id_accumulate(cs, M, W_hat, Wl):
             cs.id_sll[j, k] += lam[j] * lam[k]
     cs.id_sttmm += t * t * mm2
     cs.id_stmly += t * mly
+    # air drag changes with the vehicle's speed through the air (the climb,
+    # the approach into a headwind): a term b_k v_k on each force component
+    # keeps it out of the scales (not used afterwards: in contact v = 0 and
+    # c holds the drag at rest)
+    for k in range(3):
+        cs.id_sv[k] += vb[k]
+        cs.id_stmlv[k] += t * ml[3 + k] * vb[k]
+        cs.id_svv[k] += vb[k] * vb[k]
+        cs.id_svy[k] += vb[k] * y[3 + k]
+        for j in range(6):
+            cs.id_slv[j, k] += lam[j] * vb[k]
 
 
 @njit
-def _scale_id_solve(cs, M, R, ridge, lim_t, sag, median_prior):
-    """Ridge least squares for (c, e, rho) over the free phases, then: rotor
+def _scale_id_solve(cs, M, R, ridge, lim_t, sag, median_prior, drag):
+    """Ridge least squares for (c, e, rho, b) over the free phases, then: rotor
     j's scale s_j (1 - rho t) from here on (the allocation then delivers the
     wrench it asked for) and W_l = -c (the rest of the model error).  The
     ridge (per sample, on e only) leaves e = 0 along directions the flight
@@ -125,7 +137,7 @@ def _scale_id_solve(cs, M, R, ridge, lim_t, sag, median_prior):
     there and then handed to W_l by the median prior.  rho (optional) is
     told from a mass by its growth in time."""
     n = cs.id_n
-    N = 13
+    N = 16
     A = np.zeros((N, N))
     b = np.empty(N)
     MtM = np.empty((6, 6))
@@ -150,6 +162,17 @@ def _scale_id_solve(cs, M, R, ridge, lim_t, sag, median_prior):
         A[6 + i, 6 + i] += ridge * n
     A[12, 12] = cs.id_sttmm if sag else cs.id_sttmm + 1e12
     b[12] = cs.id_stmly
+    for k in range(3):
+        q = 13 + k
+        A[3 + k, q] = cs.id_sv[k]
+        A[q, 3 + k] = cs.id_sv[k]
+        for j in range(6):
+            A[6 + j, q] = M[3 + k, j] * cs.id_slv[j, k]
+            A[q, 6 + j] = A[6 + j, q]
+        A[12, q] = cs.id_stmlv[k]
+        A[q, 12] = cs.id_stmlv[k]
+        A[q, q] = cs.id_svv[k] + 1e-6 * n if drag else cs.id_svv[k] + 1e12
+        b[q] = cs.id_svy[k]
     # Cholesky (A is symmetric positive definite: n I and the ridge)
     L = np.zeros((N, N))
     for i in range(N):
@@ -371,11 +394,12 @@ def controller_step(cs, meas, ref, sp, model, out):
                     cs.learnt_force_N[i] *= sp.learn_max_N / nf
             if sp.scale_id_ridge_N2 > 0.0 and cs.id_done < 0.5 and cs.learnt_s >= 2.0 * sp.learn_tc_s:
                 # (after W_l has settled: the lift-off, feet still loaded, is not a model error)
-                _scale_id_accumulate(cs, M, W_hat, Wl)
+                _scale_id_accumulate(cs, M, W_hat, Wl, vb)
     elif (sp.learn_tc_s > 0.0 and sp.scale_id_ridge_N2 > 0.0 and cs.id_done < 0.5 and ref.tare < 0.5
           and cs.id_n > 0.0 and cs.id_n * Ts >= 3.0 * sp.learn_tc_s):
         # the free phases are over: solve the rotors' scales once
-        _scale_id_solve(cs, M, R, sp.scale_id_ridge_N2, sp.learn_max_Nm, sp.sag_id > 0.5, sp.median_prior > 0.5)
+        _scale_id_solve(cs, M, R, sp.scale_id_ridge_N2, sp.learn_max_Nm, sp.sag_id > 0.5, sp.median_prior > 0.5,
+                        sp.drag_id > 0.5)
 
     # -- command frame: a move is paid by the tank (or held) ----------------
     pE = p + mv(R, r_tip)
@@ -743,6 +767,7 @@ class Controller:
         sp["scale_common_gain"] = c.thrust_scale_common_gain
         sp["sag_id"] = 1.0 if c.battery_sag_identification else 0.0
         sp["median_prior"] = 1.0 if c.thrust_scale_median_prior else 0.0
+        sp["drag_id"] = 1.0 if c.thrust_scale_identification_drag else 0.0
         self.state = rc.new(rc.STATE)
         self.out = rc.new(rc.OUTPUTS)
         self.tank_enabled = bool(tk.enabled)

@@ -97,6 +97,7 @@ PARAMETERS = np.dtype([
     ("scale_id_ridge_N2", F8),        # N^2, ridge per sample of the free-flight thrust-scale identification (0: off)
     ("scale_common_gain", F8),        # 1, gain of the in-contact common-scale correction after the identification (0: off)
     ("median_prior", FLAG),           # 1: the identified scales' common level puts the median rotor on the thrust curve
+    ("drag_id", FLAG),                # 1: the identification fits a drag term linear in the body velocity
     ("sag_id", FLAG),                 # 1: the identification includes a battery sag linear in time
     ("scale_tc_s", F8),               # s, time constant of the in-contact rotor thrust-scale learning (0: off)
 ], align=True)
@@ -155,6 +156,11 @@ STATE = np.dtype([
     ("id_stlmml", F8, 6),           # sum of t lambda * (M^T M lambda)
     ("id_sttmm", F8),               # sum of t^2 |M lambda|^2
     ("id_stmly", F8),               # sum of t (M lambda) . y
+    ("id_sv", F8, 3),               # m/s, sum of the body velocity (the drag's linear term, a nuisance parameter)
+    ("id_slv", F8, (6, 3)),         # sum of lambda_j v_k
+    ("id_stmlv", F8, 3),            # sum of t (M lambda)_f,k v_k
+    ("id_svv", F8, 3),              # sum of v_k^2
+    ("id_svy", F8, 3),              # sum of v_k y_f,k
     ("id_scale0", F8, 6),           # 1, identified thrust scale of each rotor at t = 0
     ("id_common", F8),              # 1, common thrust-scale correction learnt in contact (tip moment) after the identification
     ("id_sag_1_s", F8),             # 1/s, identified battery sag: every scale falls by this fraction per second
