@@ -32,6 +32,45 @@ class SimResult:
 
 
 
+def fill_references(mis, Ts: float, n: int, ref_rows, phase_rows) -> None:
+    """Rows 0..n-1 exactly as ``mis.reference(k * Ts, ref_rows[k])`` and
+    ``mis.phase_index(k * Ts)`` give them, the mission evaluated only where
+    its reference can change -- phase starts, ramp periods, force steps,
+    sinusoidal forces -- and every constant stretch copied as one block
+    (~10 ms of Python per 10 s flight otherwise: a quarter of a sweep run)."""
+    t = np.arange(n) * Ts
+    t0 = np.asarray(mis.t0, float)
+    idx = np.maximum(0, np.searchsorted(t0, t, side="right") - 1)
+    phase_rows[:n] = idx
+    starts = []
+    for i, ph in enumerate(mis.phases):
+        ks = np.flatnonzero(idx == i)
+        if ks.size == 0:
+            continue
+        a, b = int(ks[0]), int(ks[-1]) + 1
+        tr = t[a:b] - ph.t0_s
+        if ph.tracking and not ph.force_steps_N and ph.force_amp_N and ph.force_freq_hz:
+            starts.extend(range(a, b))              # the force changes every period
+            continue
+        starts.append(a)
+        if ph.ramp_s > 0 and i > 0:
+            starts.extend(int(k) for k in a + np.flatnonzero(tr < ph.ramp_s))
+            ramp_end = a + int(np.count_nonzero(tr < ph.ramp_s))
+            if ramp_end < b:
+                starts.append(ramp_end)
+        if ph.tracking and ph.force_steps_N:
+            for ts, _ in ph.force_steps_N:
+                hit = np.flatnonzero(tr >= ts)
+                if hit.size:
+                    starts.append(a + int(hit[0]))
+    starts = sorted(set(starts))
+    for j, a in enumerate(starts):
+        b = starts[j + 1] if j + 1 < len(starts) else n
+        mis.reference(t[a], ref_rows[a])
+        if b > a + 1:
+            ref_rows[a + 1:b] = ref_rows[a]
+
+
 def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: int | None = None,
                realtime: bool = False) -> SimResult:
     """Fly the scenario in one process; ``sinks`` get ``on_row(rec, i)``.
@@ -49,10 +88,7 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
     rec = truth_record(n + 1)
     # the whole flight's references and noise draws up front (the mission is a
     # function of time; the sensor draws 12 normals per period when on)
-    mis = fc.mission
-    for k in range(n):
-        mis.reference(k * Ts, rec.ref[k])
-        rec.phase[k] = mis.phase_index(k * Ts)
+    fill_references(fc.mission, Ts, n, rec.ref, rec.phase)
     noise = sensor.rng.standard_normal((n, 12)) if cfg.sensor.enabled else np.zeros((n, 12))
     ctl = fc.controller
     n_sub = max(1, int(round(Ts / plant.h)))
