@@ -110,6 +110,8 @@ class VehicleConfig:
 
 # The fused-state age the stack flies with (offboard/control/README.md,
 # "Latency"): 10 ms tracks paper-experiment at 0.27 N RMS, 20 ms flips it.
+# The ceiling of link.max_state_latency_s (the measured age the app accepts)
+# and of controller.state_latency_s (the age the controller predicts away).
 MAX_STATE_LATENCY_S = 0.012
 
 
@@ -201,6 +203,9 @@ class SensorConfig:
     pos_bias_m: list = _fl([0.0, 0.0, 0.0], "m", "constant position bias, NED", length(3))
     latency_s: float = _f(0.0, "s", "age of the state when the controller reads it (the model delays by whole control periods: rounded to the nearest)", non_negative)
     rate_hz: float = _f(0.0, "Hz", "fused-state stream rate (0: every control period); between updates the last estimate is held", non_negative)
+    latency_growth_s_per_s: float = _f(0.0, "s/s", "latency fault: from latency_growth_start_s the state's age grows this fast (periods without a fresh sample send nothing, as PX4); 0: off", lambda v: None if 0 <= v <= 0.5 else "must be in [0, 0.5]")
+    latency_growth_start_s: float = _f(0.0, "s", "flight time (from the sensor's first sample) at which the latency starts to grow", non_negative)
+    latency_growth_max_s: float = _f(0.1, "s", "the latency grows by at most this much", lambda v: None if 0 <= v <= 1.0 else "must be in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -240,6 +245,10 @@ class LinkConfig:
     max_state_age_s: float = _f(0.02, "s", "a state that reached this host longer ago is never commanded from (the command is skipped, counted late)", positive)
     stall_timeout_s: float = _f(0.25, "s", "no command sent for this long (wall clock: the vehicle flies on a held command) stops the commands; above this VM's scheduler stalls, below COM_OF_LOSS_T", positive)
     command_retry_s: float = _f(0.15, "s", "OFFBOARD/ARM retried this often until acknowledged (faster than COM_OF_LOSS_T)", positive)
+    max_state_latency_s: float = _f(MAX_STATE_LATENCY_S, "s", "the stack's latency envelope: a measured fused-state age (autopilot now minus sample time, median over state_clock_window_s) beyond it refuses the arm (exit 2) or, in flight, hands the vehicle to the autopilot's failsafe", lambda v: None if 0 < v <= MAX_STATE_LATENCY_S else f"must be in (0, {MAX_STATE_LATENCY_S * 1e3:.0f} ms]: beyond it the attitude loop loses its phase margin (paper-experiment flips at 20 ms)")
+    max_state_jitter_s: float = _f(0.004, "s", "envelope of the age's spread (half the 16-84 % range of the age samples, ~1 std) over state_clock_window_s", positive)
+    state_clock_window_s: float = _f(0.5, "s", "the state's age and jitter are judged over this much of the latest samples", lambda v: None if 0.05 <= v <= 10 else "must be in [0.05, 10]")
+    timesync_rate_hz: float = _f(20.0, "Hz", "MAVLink TIMESYNC requests (the autopilot's clock, for the state's age)", lambda v: None if 1 <= v <= 200 else "must be in [1, 200]")
     signing_key: str = _f("", "", "path of a MAVLink 2 signing key file (32 bytes or hex); empty: unsigned")
 
 
@@ -441,6 +450,10 @@ def validate(cfg: Config) -> Config:
         raise ConfigError(f"vehicle.rotor_min_thrust_N = {v.rotor_min_thrust_N}: at or above the hover thrust per rotor ({hover:.2f} N)")
     if not t.min_J < t.initial_J <= t.max_J:
         raise ConfigError(f"tank.initial_J = {t.initial_J}: must satisfy tank.min_J < initial_J <= tank.max_J ({t.min_J} .. {t.max_J})")
+    lat, env = cfg.controller.state_latency_s, cfg.link.max_state_latency_s
+    if lat > env:
+        raise ConfigError(f"controller.state_latency_s = {lat}: outside the stack's latency envelope "
+                          f"link.max_state_latency_s = {env * 1e3:.1f} ms (the app refuses such a state)")
     return cfg
 
 

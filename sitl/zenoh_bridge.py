@@ -10,7 +10,8 @@ the CDR message, the 33-byte attachment) and rmw_zenoh liveliness tokens:
 
 autopilot says                   published on
 ODOMETRY (every physics step)    ``<domain>/fmu/out/vehicle_odometry`` (pose NED, velocity body FRD,
-                                 timestamp = timestamp_sample = the state's time)
+                                 timestamp = the autopilot's time now, timestamp_sample = the time of
+                                 the sample the state describes, as PX4's EKF2 stamps them)
 HEARTBEAT                        ``.../vehicle_status`` (nav_state, arming_state, failsafe as PX4 sets them)
 COMMAND_ACK                      ``.../vehicle_command_ack``
 EXTENDED_SYS_STATE               ``.../vehicle_land_detected``
@@ -110,7 +111,8 @@ class PlantZenohEndpoint(_Translator):
         mid = msg.get_msgId()
         if mid == mav.MAVLINK_MSG_ID_ODOMETRY:
             o = self._odom
-            self._t_us = o.timestamp = o.timestamp_sample = int(msg.time_usec)
+            o.timestamp_sample = int(msg.time_usec)
+            self._t_us = o.timestamp = max(int(self.ap.now_us()), int(msg.time_usec))
             o.position[:] = (msg.x, msg.y, msg.z)
             o.q[:] = msg.q
             o.velocity[:] = (msg.vx, msg.vy, msg.vz)          # body FRD, as the MAVLink link sends it

@@ -44,7 +44,13 @@ class AutopilotLink:
     ``counters``      packet counters (``as_dict()``, ``bad_total()``)
     ``rx_time_ns``    perf_counter_ns of the read that carried the current message
     ``rx_stamp_ns``   CLOCK_REALTIME ns the current message reached this host (0: unknown)
+    ``state_clock``   set by the session: a :class:`~offboard.app.state_clock.StateClock` the
+                      transport feeds with what tells the fused state's age (TIMESYNC answers,
+                      or the autopilot's own publication/sample stamps)
+    ``measures_state_age``  the transport can tell the state's age at all
     """
+
+    measures_state_age = False
 
     name = "link"
 
@@ -63,6 +69,7 @@ class AutopilotLink:
         self.on_text: Callable[[str], None] | None = None
         self.on_event: Callable[[str], None] | None = None                      # link's own news (autopilot found...)
         self._acks: dict[str, asyncio.Future] = {}
+        self.state_clock = None
 
     # -- what the session calls ---------------------------------------------
     def attach(self, loop) -> None:
@@ -79,6 +86,11 @@ class AutopilotLink:
 
     def send_heartbeat(self) -> None:
         raise NotImplementedError
+
+    def request_timesync(self) -> None:
+        """Ask the autopilot for its clock (MAVLink TIMESYNC); the answer goes
+        to ``state_clock``.  Transports whose states carry the autopilot's
+        publication time need none."""
 
     def warn(self, kind: str, msg: str, *args) -> None:
         """Rate-limited warning about bad input."""

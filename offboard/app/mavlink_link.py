@@ -3,11 +3,16 @@ commands as SET_ACTUATOR_CONTROL_TARGET).
 
 Decodes what the session needs (ODOMETRY as the fused state, HEARTBEAT,
 COMMAND_ACK, EXTENDED_SYS_STATE, STATUSTEXT) from the autopilot it found
-first, and maps the session's vehicle commands onto COMMAND_LONG.
+first, and maps the session's vehicle commands onto COMMAND_LONG.  TIMESYNC:
+our requests carry ``ts1`` = our perf_counter ns; the autopilot's answer
+(``tc1`` = its clock, ns; PX4 answers every request) goes to the session's
+state clock, which relates it to the latest ODOMETRY (``time_usec`` = the
+estimate's sample time) for the fused state's age.
 """
 from __future__ import annotations
 
 import asyncio
+import time
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
@@ -36,6 +41,8 @@ _COMMANDS = {
 class MavlinkAutopilotLink(AutopilotLink):
     """:class:`AutopilotLink` over a :class:`MavlinkEndpoint`."""
 
+    measures_state_age = True
+
     def __init__(self, endpoint: MavlinkEndpoint):
         super().__init__()
         self.ep = endpoint
@@ -51,6 +58,7 @@ class MavlinkAutopilotLink(AutopilotLink):
         self._chunks: dict[int, list] = {}
         self.version = None                    # AUTOPILOT_VERSION, once it came
         self._version_seen = None
+        self._ts_pending: dict[int, None] = {}     # ts1 of our TIMESYNC requests awaiting an answer
 
     @property
     def rx_stamp_ns(self) -> int:
@@ -120,6 +128,24 @@ class MavlinkAutopilotLink(AutopilotLink):
         act.controls = buf
         self.ep.send(act)
 
+    def request_timesync(self) -> None:
+        ts1 = time.perf_counter_ns()
+        pend = self._ts_pending
+        pend[ts1] = None
+        if len(pend) > 8:                      # unanswered ones are forgotten
+            del pend[next(iter(pend))]
+        self.ep.send(mav.MAVLink_timesync_message(0, ts1))
+
+    def _on_timesync(self, m) -> None:
+        if m.tc1 == 0 or not self._from_target(m):
+            return                             # the autopilot's own request, or not ours to judge
+        if m.ts1 not in self._ts_pending:
+            return                             # an answer to someone else's request
+        del self._ts_pending[m.ts1]
+        clock = self.state_clock
+        if clock is not None:
+            clock.on_timesync(int(m.ts1), self.ep.rx_time_ns, int(m.tc1))
+
     def send_heartbeat(self) -> None:
         self.ep.send(mav.MAVLink_heartbeat_message(mav.MAV_TYPE_ONBOARD_CONTROLLER, mav.MAV_AUTOPILOT_INVALID,
                                                    0, 0, mav.MAV_STATE_ACTIVE, 3))
@@ -148,6 +174,8 @@ class MavlinkAutopilotLink(AutopilotLink):
             self._on_odometry(m)
         elif mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
             self._on_heartbeat(m)
+        elif mid == mav.MAVLINK_MSG_ID_TIMESYNC:
+            self._on_timesync(m)
         elif mid == mav.MAVLINK_MSG_ID_COMMAND_ACK:
             self._on_ack(m)
         elif mid == mav.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:

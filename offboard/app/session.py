@@ -15,6 +15,12 @@ link's reader callback before anything is recorded.
 The flight's t = 0 is the first state after the ACK that made the vehicle
 armed in OFFBOARD; state k of the flight has t = k Ts.
 
+Latency: the fused state's age (autopilot now minus its sample time) and
+jitter are measured (``state_clock``) from the first state on; beyond the
+stated envelope (``link.max_state_latency_s``, ``link.max_state_jitter_s``)
+preflight refuses (exit 2), and in flight the commands stop and the
+autopilot's failsafe takes over, as for the watchdog.
+
 Watchdog: a state older than ``link.state_timeout_periods`` periods (no new
 state for that long, or a gap that long in ``time_usec``), the state clock
 going backwards by more than that, or the autopilot leaving OFFBOARD stops
@@ -45,6 +51,7 @@ from offboard.geometry import quat_to_rot
 from offboard.mission import Scenario, effective_config
 from offboard.safety import LossOfControl
 
+from .state_clock import StateClock
 from .link import (CMD_ARM, CMD_DISARM, CMD_LAND, CMD_OFFBOARD, CMD_STATE_RATE, LANDED_ON_GROUND, RESULT_ACCEPTED,
                    RESULT_NAMES, AutopilotLink)
 from .watchdog import DUPLICATE, FRESH, STALE, StateWatchdog
@@ -107,6 +114,12 @@ class OffboardApp:
         age = cfg.link.max_state_age_s if max_state_age_s is ... else max_state_age_s
         self.max_state_age_ns = None if age is None else int(age * 1e9)
         self.stats = {"received": 0, "lost": 0, "late": 0, "state_age_ms": float("nan"), "max_state_age_ms": 0.0}
+        # the fused state's age and jitter against the envelope; TIMESYNC asked in state time
+        lc = cfg.link
+        self.clock = StateClock(lc.state_clock_window_s)
+        self._ts_period_us = 1e6 / lc.timesync_rate_hz
+        self._ts_last_us = None
+        self._clock_seen = 0
         self._last_cmd_wall = 0.0
         self._texts: list[tuple[float, str]] = []
         self.state_timeout_s = self.watchdog.timeout_s
@@ -297,9 +310,17 @@ class OffboardApp:
             self._arrivals.append(self._last_state_wall)
         self._x_new, self.x = self.x, x
         self.have_state = True
+        self.clock.on_state(tu, t_in)
         if not self.commanding:
+            self._ask_clock(tu)
             self._record_uncommanded(tu, x)
             return
+        if self._t0_us is not None and self.clock.n_total != self._clock_seen:
+            self._clock_seen = self.clock.n_total
+            why = self.clock.verdict(self.cfg.link.max_state_latency_s, self.cfg.link.max_state_jitter_s)
+            if why:
+                self._trip(why, what="LATENCY")
+                return
         stamp = self.link.rx_stamp_ns
         age_ns = time.time_ns() - stamp if stamp else 0
         if self.max_state_age_ns is not None and age_ns > self.max_state_age_ns and self._t0_us is not None:
@@ -346,6 +367,7 @@ class OffboardApp:
             if a_ms > st["max_state_age_ms"]:
                 st["max_state_age_ms"] = a_ms
         self.latency.append(time.perf_counter_ns() - t_in)
+        self._ask_clock(tu)
         # -- then the record ------------------------------------------
         truth = None
         if self.truth_source is not None:
@@ -361,6 +383,12 @@ class OffboardApp:
                 s.on_row(rec, i)
             except Exception:  # noqa: BLE001 - a sink never stops the control loop
                 self.sink_errors += 1
+
+    def _ask_clock(self, tu: int) -> None:
+        """A TIMESYNC request every 1/link.timesync_rate_hz of state time."""
+        if self._ts_last_us is None or tu - self._ts_last_us >= self._ts_period_us or tu < self._ts_last_us:
+            self._ts_last_us = tu
+            self.link.request_timesync()
 
     def _record_uncommanded(self, tu: int, x) -> None:
         """After the commands stopped (AUTO_LAND or failsafe) and until disarm,
@@ -483,6 +511,7 @@ class OffboardApp:
         lk = self.link
         lk.on_state, lk.on_status, lk.on_ack = self._on_state, self._on_status, self._on_ack
         lk.on_text, lk.on_event = self._on_text, self._on_link_event
+        lk.state_clock = self.clock
         lk.attach(loop)
         tasks = [loop.create_task(self._heartbeat_loop())]
         status, message = "error", ""
@@ -563,6 +592,14 @@ class OffboardApp:
             raise Refused(f"the fused state arrives at {got:.0f} Hz, the controller needs {rate:.0f} Hz")
         if time.monotonic() - self._last_state_wall > 0.5:
             raise Refused("the estimator stopped: no fused state for > 0.5 s")
+        lc, clk = self.cfg.link, self.clock
+        if self.link.measures_state_age:
+            if clk.n < clk.min_samples:
+                raise Refused(f"the fused state's age cannot be measured ({clk.n} age samples in "
+                              f"{lc.state_clock_window_s:.1f} s: no TIMESYNC answers / publication stamps)")
+            why = clk.verdict(lc.max_state_latency_s, lc.max_state_jitter_s)
+            if why:
+                raise Refused(why)
         x = self.x
         if not all_finite(x) or np.max(np.abs(x["position"])) > 1e4:
             raise Refused("the estimate is not finite or not local (|position| > 10 km)")
@@ -593,7 +630,7 @@ class OffboardApp:
                     self.sink_errors += 1
         gc.collect()
         gc.freeze()
-        self._event(f"preflight ok: state {got:.0f} Hz, thrust margin {margin:.1f} x hover, "
+        self._event(f"preflight ok: state {got:.0f} Hz, {clk.describe()}, thrust margin {margin:.1f} x hover, "
                     f"end-effector {off:.2f} m from the first command frame")
 
     async def _take_over(self) -> None:

@@ -173,6 +173,8 @@ class ZenohAutopilotLink(_Translator, AutopilotLink):
     """The app's :class:`offboard.app.link.AutopilotLink` to PX4's zenoh bridge:
     PX4's /fmu/out topics in, /fmu/in topics out."""
 
+    measures_state_age = True
+
     def __init__(self, node: ZenohNode, *, app_ids=(1, mav.MAV_COMP_ID_ONBOARD_COMPUTER),
                  offboard_mode_rate_hz: float = 10.0, name: str | None = None):
         AutopilotLink.__init__(self)
@@ -208,6 +210,10 @@ class ZenohAutopilotLink(_Translator, AutopilotLink):
                 self.warn("invalid state", "vehicle_odometry at %d us with %s (pose frame %d, velocity frame %d) "
                           "dropped", m.timestamp_sample, cv.WHY[verdict], m.pose_frame, m.velocity_frame)
                 return
+            clock = self.state_clock
+            if clock is not None and m.timestamp >= m.timestamp_sample:
+                # PX4 stamps the publication and the sample, both its clock
+                clock.on_age(float(m.timestamp - m.timestamp_sample), int(m.timestamp_sample))
             if self.on_state is not None:
                 self.on_state(int(m.timestamp_sample), x, rx_ns)
         elif topic == "vehicle_status":

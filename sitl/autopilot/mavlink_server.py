@@ -251,7 +251,7 @@ class MavlinkServer:
                 self._ftp_nak(ls, m)
         elif mid == mav.MAVLINK_MSG_ID_TIMESYNC:
             if m.tc1 == 0:          # a request: answer with our clock (ns)
-                ls.ep.send(mav.MAVLink_timesync_message(self.ap.now_us() * 1000, m.ts1))
+                ls.ep.send(mav.MAVLink_timesync_message(self.ap.clock_ns(), m.ts1))
         elif mid == mav.MAVLINK_MSG_ID_PING:
             if m.target_system == 0 and m.target_component == 0:     # a request
                 ls.ep.send(mav.MAVLink_ping_message(m.time_usec, m.seq, m.get_srcSystem(), m.get_srcComponent()))

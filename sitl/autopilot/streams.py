@@ -97,7 +97,7 @@ def build(ap, msgid: int):
     ms = (now // 1000) & 0xFFFFFFFF
     if msgid == mav.MAVLINK_MSG_ID_ODOMETRY:
         f, o = ap.fields, ap.server.odom
-        o.time_usec = now
+        o.time_usec = ap.odometry_stamp_us()      # the sample's time (PX4: timestamp_sample)
         o.x, o.y, o.z = f.pos.tolist()
         o.q = f.q.tolist()
         o.vx, o.vy, o.vz = f.vel_body.tolist()

@@ -10,11 +10,16 @@ rest on the ground.  While frozen, the autopilot clock and every stream run
 on the wall clock and ODOMETRY repeats the frozen state.  While the physics
 runs it advances by exactly one control period ``Ts`` per step and
 publishes the new state; the autopilot clock is then the physics clock
-(``time_usec`` of step k = start + k Ts).
+(``now`` of step k = start + k Ts).  A state is stamped with the time of the
+sample it describes (PX4: ODOMETRY ``time_usec`` = the estimate's
+``timestamp_sample``), the sensor's latency before ``now``; a step whose
+sensor gives no fresh sample (its latency growing) publishes nothing, as PX4
+sends only updated estimates, and in lockstep the plant steps on at once,
+holding the command.
 
 - ``lockstep``: armed in OFFBOARD on actuator commands, a step happens when
   the command answering the last published state arrives (its ``time_usec``
-  echoes the state's): deterministic and as fast as the CPU allows; a
+  echoes the state's sample stamp): deterministic and as fast as the CPU allows; a
   duplicate or stray command never steps twice.  If that command is late by
   more than ``lockstep_grace_s`` of wall time, the plant steps on its own at
   real-time pace holding the last command (so COM_OF_LOSS_T elapses and the
@@ -161,6 +166,32 @@ class Autopilot:
             return self._run_start_us + int(round(self.k * self.Ts * 1e6))
         return self._frozen_at_us + int((time.monotonic() - self._frozen_at_wall) * 1e6)
 
+    def clock_ns(self) -> int:
+        """The autopilot's clock now, ns (TIMESYNC answers): in lockstep the
+        physics clock, which stands still between steps; on the wall clock
+        (real time, or a lockstep plant free-running on a late answer) it
+        runs on between steps, as PX4's does."""
+        t = self.now_us() * 1000
+        if self.running and (not self.lockstep or not self._answered):
+            t += int(min(self.Ts, max(0.0, time.monotonic() - self._last_step_wall)) * 1e9)
+        return t
+
+    def state_age_us(self) -> int:
+        """Age of the fused state the plant hands out now (the sensor's delay)."""
+        return int(round(self.sensor.age_periods * self.Ts * 1e6))
+
+    def odometry_stamp_us(self) -> int:
+        """``time_usec`` of the ODOMETRY sent now: the time of the sample it
+        describes.  Frozen, the stream repeats the state at rest: each message
+        is a new sample of it, as old as the sensor's delay."""
+        if self.running:
+            return self.last_state_us
+        stamp = self.now_us() - self.state_age_us()
+        if stamp <= self.last_state_us:
+            stamp = self.last_state_us + 1
+        self.last_state_us = stamp
+        return stamp
+
     def rotor_thrust(self) -> np.ndarray:
         return self.plant.rotor_thrust
 
@@ -300,7 +331,7 @@ class Autopilot:
         if self.running:
             return
         now = self.now_us()
-        self._run_start_us = max(now, self.last_state_us + 1)
+        self._run_start_us = max(now, self.last_state_us + 1 + self.state_age_us())
         self.k = 0
         self.running = True
         wall = time.monotonic()
@@ -334,19 +365,28 @@ class Autopilot:
             else:
                 self.answered_late += 1
         pl = self.plant
-        lam = self._rotor_thrust()
-        pl.advance(lam, self.Ts)
-        self.charge_used_As += (0.3 + 0.45 * float(pl.rotor_thrust.sum())) * self.Ts
-        self.k += 1
-        self.steps_total += 1
-        self._last_step_wall = time.monotonic()
-        self.x = self.sensor.measure(self.k * self.Ts, pl.pos, pl.vel, pl.R, pl.omega)
-        self.fields = odometry_fields(self.x)
-        self._publish_state()
-        self._supervise()
+        for _ in range(64):
+            lam = self._rotor_thrust()
+            pl.advance(lam, self.Ts)
+            self.charge_used_As += (0.3 + 0.45 * float(pl.rotor_thrust.sum())) * self.Ts
+            self.k += 1
+            self.steps_total += 1
+            self._last_step_wall = time.monotonic()
+            x = self.sensor.measure(self.k * self.Ts, pl.pos, pl.vel, pl.R, pl.omega)
+            if self.sensor.fresh:
+                self.x = x
+                self.fields = odometry_fields(self.x)
+                self._publish_state()
+                self._supervise()
+                return
+            # no fresh estimate this period (the latency grows): nothing is sent;
+            # in lockstep nobody will answer, so the plant steps on, command held
+            self._supervise()
+            if not (self.running and self.lockstep and self._answered and self.commander.actuator_driven()):
+                return
 
     def _publish_state(self) -> None:
-        now = self.now_us()
+        now = self.now_us() - self.state_age_us()
         self.last_state_us = now
         if self.record_truth:
             self._truth[now] = self.probe.sample_plant(np.full((), np.nan, TRUTH))
@@ -354,8 +394,9 @@ class Autopilot:
         self.server.state_published()
 
     def truth_for(self, time_usec: int) -> np.ndarray | None:
-        """The plant's truth row (a TRUTH record of sitl.loop, plant half) at the
-        state stamped ``time_usec``; rows are handed out once."""
+        """The plant's truth row (a TRUTH record of sitl.loop, plant half) when
+        the state stamped ``time_usec`` was published (the vehicle then, not at
+        the sample time); rows are handed out once."""
         return self._truth.pop(time_usec, None)
 
     # ------------------------------------------------------------------

@@ -3,6 +3,16 @@ hands the offboard computer.  Errors are first-order Gauss-Markov processes
 (a fused estimate is filtered, not white), plus a constant position bias and
 a latency (the state the controller reads is ``latency_s`` old).
 
+Latency is honest: the sensor says how old the sample it emits is
+(``sample_age``, whole periods), so a front end stamps the state with the time
+of the sample it describes (PX4's ODOMETRY ``time_usec`` and VehicleOdometry
+``timestamp_sample`` are the estimate's sample time), never with the time it is
+sent.  A latency fault (``latency_growth_s_per_s`` from
+``latency_growth_start_s``, at most ``latency_growth_max_s``) makes the
+pipeline's delay grow in flight; the emitted sample index never goes back, so
+while the delay grows some periods have no fresh sample (``fresh`` = 0) -- a
+PX4 stream then sends nothing, as it sends only updated estimates.
+
 One kernel (``sensor_sample``) serves the Python facade used by the MAVLink
 plant and the fused in-process loop, so both see the same sequence.
 """
@@ -23,13 +33,20 @@ SP_BIAS = 14      # 3: position bias
 SP_ON = 17        # errors on
 SP_NDELAY = 18    # latency in samples
 SP_EVERY = 19     # a fresh estimate every this many samples (the stream rate)
-SP_SIZE = 20
-# state vector: err (12), samples seen, calls, last output (13), ring buffer of (n_delay + 1) x 13
+SP_GROW = 20      # latency growth, periods per period (the fault)
+SP_GROW_AT = 21   # the growth starts at this call
+SP_GROW_MAX = 22  # at most this many extra periods
+SP_SIZE = 23
+# state vector: err (12), samples seen, calls, last output (13), emitted index, its age, fresh,
+# ring buffer of (n_delay + growth + 1) x 13
 SS_ERR = 0
 SS_COUNT = 12
 SS_CALLS = 13
 SS_LAST = 14
-SS_RING = 27
+SS_IDX = 27       # index of the sample emitted last (negative: before the first, the start state)
+SS_AGE = 28       # its age when emitted, periods
+SS_FRESH = 29     # 1: the emitted sample is newer than the one before
+SS_RING = 30
 
 
 def sensor_params(cfg, rate_hz: float) -> np.ndarray:
@@ -42,11 +59,26 @@ def sensor_params(cfg, rate_hz: float) -> np.ndarray:
     p[SP_ON] = 1.0 if cfg.enabled else 0.0
     p[SP_NDELAY] = int(round(cfg.latency_s / dt))
     p[SP_EVERY] = max(1, int(round(rate_hz / cfg.rate_hz))) if cfg.rate_hz > 0 else 1
+    p[SP_GROW] = float(getattr(cfg, "latency_growth_s_per_s", 0.0))
+    p[SP_GROW_AT] = float(getattr(cfg, "latency_growth_start_s", 0.0)) * rate_hz
+    p[SP_GROW_MAX] = int(round(float(getattr(cfg, "latency_growth_max_s", 0.0)) / dt)) if p[SP_GROW] > 0 else 0
     return p
 
 
 def sensor_state(params: np.ndarray) -> np.ndarray:
-    return np.zeros(SS_RING + (int(params[SP_NDELAY]) + 1) * 13)
+    ss = np.zeros(SS_RING + (int(params[SP_NDELAY]) + int(params[SP_GROW_MAX]) + 1) * 13)
+    ss[SS_IDX] = -1e18
+    return ss
+
+
+def sample_age(ss) -> int:
+    """Age (whole periods) of the sample emitted last."""
+    return int(ss[SS_AGE])
+
+
+def sample_fresh(ss) -> bool:
+    """The sample emitted last is newer than the one before it."""
+    return ss[SS_FRESH] > 0.5
 
 
 @njit
@@ -85,17 +117,32 @@ def sensor_sample(ss, sp, noise, pos, vel, R, omega, out):
 
 @njit
 def _delay(ss, sp, x, out):
-    """Ring buffer: emit the sample nd periods old (the oldest at start-up)."""
+    """Ring buffer: emit the sample nd periods old (the oldest at start-up:
+    the vehicle is at rest before its first sample, so that one describes the
+    earlier times too); nd grows with the latency fault, the emitted index
+    never goes back."""
     nd = int(sp[SP_NDELAY])
-    if nd == 0:
+    k = int(ss[SS_COUNT])
+    ss[SS_COUNT] = k + 1
+    if sp[SP_GROW] > 0.0 and k > sp[SP_GROW_AT]:
+        extra = int(sp[SP_GROW] * (k - sp[SP_GROW_AT]))
+        nd += min(extra, int(sp[SP_GROW_MAX]))
+    idx = k - nd
+    if idx <= ss[SS_IDX]:
+        idx = int(ss[SS_IDX])
+        ss[SS_FRESH] = 0.0
+    else:
+        ss[SS_FRESH] = 1.0
+    ss[SS_IDX] = idx
+    ss[SS_AGE] = k - idx
+    size = int(sp[SP_NDELAY]) + int(sp[SP_GROW_MAX]) + 1
+    if size == 1:
         out[:] = x
         return
-    k = int(ss[SS_COUNT])
-    slot = k % (nd + 1)
+    slot = k % size
     ss[SS_RING + 13 * slot:SS_RING + 13 * slot + 13] = x
-    old = (k - nd) % (nd + 1) if k >= nd else 0
+    old = idx % size if idx >= 0 else 0
     out[:] = ss[SS_RING + 13 * old:SS_RING + 13 * old + 13]
-    ss[SS_COUNT] = k + 1
 
 
 class FusedStateSensor:
@@ -113,3 +160,13 @@ class FusedStateSensor:
         sensor_sample(self.state, self.params, noise, np.asarray(pos, float), np.asarray(vel, float),
                       np.ascontiguousarray(R, dtype=float), np.asarray(omega, float), x)
         return x
+
+    @property
+    def age_periods(self) -> int:
+        """Age of the state ``measure`` returned last, whole periods."""
+        return sample_age(self.state)
+
+    @property
+    def fresh(self) -> bool:
+        """``measure`` returned a newer sample than the call before."""
+        return sample_fresh(self.state)
