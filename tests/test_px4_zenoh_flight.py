@@ -185,7 +185,8 @@ def test_a_ros2_style_wildcard_subscriber_sees_the_plant_as_a_px4():
     pose_frame = p[4 + 16]
     pos = struct.unpack_from("<3f", p, 4 + 20)
     q = struct.unpack_from("<4f", p, 4 + 32)
-    assert ts == tss > 0 and pose_frame == 1 and p[4 + 48] == 3
+    # timestamp = publication, timestamp_sample = the sample's time (no latency set: < 1 ms apart)
+    assert 0 < tss <= ts < tss + 1000 and pose_frame == 1 and p[4 + 48] == 3
     assert abs(np.linalg.norm(q) - 1) < 1e-6 and abs(pos[2] - ap_z(ep)) < 1.0
     ents = [e for e in map(parse_entity_token, tokens) if e is not None]
     mp = {e.topic_path for e in ents if e.kind == "MP"}

@@ -18,8 +18,10 @@ armed in OFFBOARD; state k of the flight has t = k Ts.
 Latency: the fused state's age (autopilot now minus its sample time) and
 jitter are measured (``state_clock``) from the first state on; beyond the
 stated envelope (``link.max_state_latency_s``, ``link.max_state_jitter_s``)
-preflight refuses (exit 2), and in flight the commands stop and the
-autopilot's failsafe takes over, as for the watchdog.
+preflight refuses (exit 2), and in flight an age beyond it stops the
+commands and the autopilot's failsafe takes over, as for the watchdog (a
+burst of jitter in flight -- a stall -- is the late-state skip's and the
+watchdog's business: it is logged).
 
 Watchdog: a state older than ``link.state_timeout_periods`` periods (no new
 state for that long, or a gap that long in ``time_usec``), the state clock
@@ -120,6 +122,7 @@ class OffboardApp:
         self._ts_period_us = 1e6 / lc.timesync_rate_hz
         self._ts_last_us = None
         self._clock_seen = 0
+        self._jitter_told = False
         self._last_cmd_wall = 0.0
         self._texts: list[tuple[float, str]] = []
         self.state_timeout_s = self.watchdog.timeout_s
@@ -317,10 +320,18 @@ class OffboardApp:
             return
         if self._t0_us is not None and self.clock.n_total != self._clock_seen:
             self._clock_seen = self.clock.n_total
-            why = self.clock.verdict(self.cfg.link.max_state_latency_s, self.cfg.link.max_state_jitter_s)
+            # in flight only the age hands over: a burst of jitter (a stall) is
+            # the late-state skip's and the stall watchdog's, and is only told
+            why = self.clock.verdict(self.cfg.link.max_state_latency_s, float("inf"))
             if why:
                 self._trip(why, what="LATENCY")
                 return
+            self._feed_age()
+            if not self._jitter_told and self.clock.jitter_s > self.cfg.link.max_state_jitter_s:
+                self._jitter_told = True
+                self._event(f"fused state jitter beyond its envelope in flight: {self.clock.describe()} "
+                            f"(link.max_state_jitter_s {self.cfg.link.max_state_jitter_s * 1e3:.1f} ms)",
+                            logging.WARNING)
         stamp = self.link.rx_stamp_ns
         age_ns = time.time_ns() - stamp if stamp else 0
         if self.max_state_age_ns is not None and age_ns > self.max_state_age_ns and self._t0_us is not None:
@@ -383,6 +394,12 @@ class OffboardApp:
                 s.on_row(rec, i)
             except Exception:  # noqa: BLE001 - a sink never stops the control loop
                 self.sink_errors += 1
+
+    def _feed_age(self) -> None:
+        """The measured age to the controller's prediction (controller.latency_source)."""
+        if self.cfg.controller.latency_source == "measured" and self.clock.n >= self.clock.min_samples:
+            age = min(max(self.clock.age_s, 0.0), self.cfg.link.max_state_latency_s)
+            self.fc.controller.params["state_latency_s"] = age
 
     def _ask_clock(self, tu: int) -> None:
         """A TIMESYNC request every 1/link.timesync_rate_hz of state time."""
@@ -600,6 +617,7 @@ class OffboardApp:
             why = clk.verdict(lc.max_state_latency_s, lc.max_state_jitter_s)
             if why:
                 raise Refused(why)
+            self._feed_age()
         x = self.x
         if not all_finite(x) or np.max(np.abs(x["position"])) > 1e4:
             raise Refused("the estimate is not finite or not local (|position| > 10 km)")

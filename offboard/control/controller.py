@@ -69,6 +69,79 @@ def _put_wrench(rec, W):
 
 
 @njit
+def _drift(cs, J, m, g, R, T):
+    """P~T + W_g + the learnt model error: what drives the momentum besides
+    the control wrench and the environment (eq. 23), body frame."""
+    gB = mtv(R, np.array([0.0, 0.0, g]))
+    d = momentum_drift(J, m, T)
+    fl = mtv(R, cs.learnt_force_N)
+    for i in range(3):
+        d[i] += cs.learnt_torque_Nm[i]
+        d[3 + i] += m * gB[i] + fl[i]
+    return d
+
+
+@njit
+def _inv3(A):
+    """Inverse of a 3x3 matrix (the inertia: symmetric positive definite)."""
+    c = np.empty((3, 3))
+    c[0, 0] = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+    c[0, 1] = A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]
+    c[0, 2] = A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]
+    c[1, 0] = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+    c[1, 1] = A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]
+    c[1, 2] = A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]
+    c[2, 0] = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+    c[2, 1] = A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]
+    c[2, 2] = A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]
+    det = A[0, 0] * c[0, 0] + A[0, 1] * c[1, 0] + A[0, 2] * c[2, 0]
+    for i in range(3):
+        for j in range(3):
+            c[i, j] /= det
+    return c
+
+
+@njit
+def _predict(cs, model, sp, n_back, p, R, T):
+    """Smith predictor: the state n_back periods old is carried to now (in
+    place) through the rigid body (5) driven by what acted since -- the
+    delivered control wrench of each of those periods (the ring), gravity,
+    the momentum drift, the learnt model error and the observer's last
+    external-wrench estimate -- semi-implicit Euler, one step per period."""
+    J = model.J
+    m = sp.mass_kg
+    Ts = sp.Ts_s
+    H = rc.HISTORY
+    k = int(cs.history_k)
+    w = T[:3].copy()
+    vb = T[3:].copy()
+    g = np.array([0.0, 0.0, sp.gravity_m_s2])
+    Jw = mv(J, w)
+    Ji = _inv3(J)
+    for j in range(n_back):
+        W = cs.wrench_history[(k - n_back + j) % H]
+        Wg = mtv(R, g)
+        fl = mtv(R, cs.learnt_force_N)
+        d = momentum_drift(J, m, np.concatenate((w, vb)))
+        for i in range(3):
+            Jw[i] += Ts * (W[i] + d[i] + cs.learnt_torque_Nm[i] + cs.ext_wrench_prev[i])
+        w = mv(Ji, Jw)
+        dv = np.empty(3)
+        for i in range(3):
+            dv[i] = (W[3 + i] + d[3 + i] + m * Wg[i] + fl[i] + cs.ext_wrench_prev[3 + i]) / m
+        for i in range(3):
+            vb[i] += Ts * dv[i]
+        Rn = mm(R, so3_exp(w * Ts))
+        vn = mv(Rn, vb)
+        for i in range(3):
+            p[i] += Ts * vn[i]
+        # the body velocity is carried in the body: rotate it with the body
+        R[:, :] = Rn
+    T[:3] = w
+    T[3:] = vb
+
+
+@njit
 def controller_step(cs, meas, ref, sp, model, out):
     """Advance the controller by one period and fill ``out``.
 
@@ -99,7 +172,8 @@ def controller_step(cs, meas, ref, sp, model, out):
     vel = meas.velocity
     omega = meas.angular_velocity
     lat = sp.state_latency_s
-    if lat > 0.0:
+    n_back = min(int(lat / Ts + 0.5), rc.HISTORY - 1, int(cs.history_k))
+    if lat > 0.0 and (sp.predict_model < 0.5 or n_back == 0):
         # the fused state is lat seconds old: predict it to now with the
         # measured twist (constant over lat), so that the delay does not eat
         # the attitude loop's phase margin
@@ -110,9 +184,24 @@ def controller_step(cs, meas, ref, sp, model, out):
     T = np.empty(6)
     T[:3] = omega
     T[3:] = vb
+    # the observer runs on the sample's own timeline: the measured momentum
+    # against the wrench delivered over the period that ended at the sample
+    # (model prediction; with none, or a constant-twist one, it reads the
+    # state the law uses, as before)
+    aligned = lat > 0.0 and sp.predict_model > 0.5 and n_back > 0
+    Po = np.empty(6)
+    Po[:3] = mv(J, T[:3])
+    Po[3:] = m * T[3:]
+    dgo = _drift(cs, J, m, sp.gravity_m_s2, R, T)
+    pm = p.copy()
+    Rm = R.copy()
+    Tm = T.copy()
+    if aligned:
+        _predict(cs, model, sp, n_back, p, R, T)
     P = np.empty(6)
     P[:3] = mv(J, T[:3])
-    P[3:] = m * vb
+    P[3:] = m * T[3:]
+    vb = T[3:].copy()
     gB = mtv(R, np.array([0.0, 0.0, sp.gravity_m_s2]))
     Wg = np.zeros(6)
     Wg[3:] = m * gB
@@ -120,7 +209,15 @@ def controller_step(cs, meas, ref, sp, model, out):
     Wl = np.empty(6)
     Wl[:3] = cs.learnt_torque_Nm
     Wl[3:] = mtv(R, cs.learnt_force_N)
-    dg = momentum_drift(J, m, T) + Wg + Wl
+    dg = _drift(cs, J, m, sp.gravity_m_s2, R, T)
+    hk = int(cs.history_k)
+    if aligned:
+        ja = (hk - 1 - min(n_back, hk - 1)) % rc.HISTORY
+        fo = cs.wrench_history[ja].copy()
+    else:
+        Po[:] = P
+        dgo[:] = dg
+        fo = cs.delivered_wrench.copy()
 
     E = cs.tank_J
     alpha = cs.alpha
@@ -135,7 +232,7 @@ def controller_step(cs, meas, ref, sp, model, out):
         # First sample: no past period to book; the estimate starts at zero and
         # the rotor model starts at hover thrust, or at rest for a vehicle that
         # starts landed (its spin-up is then booked like any other lag).
-        P_hat[:] = P
+        P_hat[:] = Po
         if cs.rotors_idle > 0.5:
             cs.rotor_thrust[:] = 0.0
         else:
@@ -153,19 +250,34 @@ def controller_step(cs, meas, ref, sp, model, out):
         # booked with a complementary displacement -- the twist (trapezoid)
         # at high frequency, pulled towards the pose difference with time
         # constant booking_tc_s so the booking cannot drift either.
-        Rp = cs.rotation_prev.copy()
-        dpose = se3_log(_rtr(Rp, R), mtv(Rp, p - cs.position_prev))
+        # With a model prediction the booking runs on the sample's timeline
+        # like the observer: the wrenches held over the period that ended at
+        # the sample against the displacement measured over it (exact, L late).
+        if aligned:
+            Rp = cs.pose_meas_prev[3:12].copy().reshape(3, 3)
+            dpose = se3_log(_rtr(Rp, Rm), mtv(Rp, pm - cs.pose_meas_prev[0:3]))
+            w_dmp = cs.damper_history[ja].copy()
+            w_port = cs.port_history[ja].copy()
+            tw_prev = cs.twist_meas_prev.copy()
+            tw_now = Tm
+        else:
+            Rp = cs.rotation_prev.copy()
+            dpose = se3_log(_rtr(Rp, R), mtv(Rp, p - cs.position_prev))
+            w_dmp = cs.damper_wrench.copy()
+            w_port = cs.port_wrench.copy()
+            tw_prev = cs.twist_prev.copy()
+            tw_now = T
         kc = min(1.0, Ts / sp.booking_tc_s)
         for i in range(6):
-            D1 -= cs.damper_wrench[i] * dpose[i]
-            dtw = 0.5 * Ts * (cs.twist_prev[i] + T[i])
+            D1 -= w_dmp[i] * dpose[i]
+            dtw = 0.5 * Ts * (tw_prev[i] + tw_now[i])
             r = cs.booking_drift[i] + dpose[i] - dtw
             corr = kc * r
             cs.booking_drift[i] = r - corr
-            E1 += cs.port_wrench[i] * (dtw + corr)
+            E1 += w_port[i] * (dtw + corr)
         # -- observer over the period (exact discrete filter) ---------------
-        f_mean = cs.delivered_wrench + 0.5 * (cs.drift_prev + dg)
-        omega2 = observer_port_input(P_hat, cs.momentum_prev, P, f_mean, Ko, Ts)
+        f_mean = fo + 0.5 * (cs.drift_prev + dgo)
+        omega2 = observer_port_input(P_hat, cs.momentum_prev, Po, f_mean, Ko, Ts)
         P_free = observer_step(P_hat, np.zeros(6), Ko, Ts)
         P_full = observer_step(P_hat, omega2, Ko, Ts)
         H_free = observer_energy(P_free, Ko)
@@ -202,7 +314,7 @@ def controller_step(cs, meas, ref, sp, model, out):
 
     W_hat = np.empty(6)
     for i in range(6):
-        W_hat[i] = Ko[i] * (P_hat[i] - P[i])
+        W_hat[i] = Ko[i] * (P_hat[i] - Po[i])
 
     # -- model-error learning (tool free) -------------------------------------
     # What the estimate shows in free flight is the model's error (mass,
@@ -438,6 +550,10 @@ def controller_step(cs, meas, ref, sp, model, out):
         lam_del[i] = lam[i] + (lam_del[i] - lam[i]) * c
     Wdel = mv(M, lam_mean)
     cs.delivered_wrench[:] = Wdel
+    hk = int(cs.history_k)
+    cs.wrench_history[hk % rc.HISTORY, :] = Wdel
+    for i in range(6):
+        cs.ext_wrench_prev[i] = -W_hat[i]         # the observer: P_hat' = f - W_hat
     # The tank books what the rotors give on the thrust curve for the
     # commands sent (lam / scale): a learnt scale that is wrong then costs
     # tank energy, never passivity (the rotors' own deviation from the curve
@@ -455,12 +571,18 @@ def controller_step(cs, meas, ref, sp, model, out):
 
     # -- remember what the next step books ----------------------------------
     cs.p_hat[:] = P_hat
-    cs.momentum_prev[:] = P
+    cs.momentum_prev[:] = Po
     cs.twist_prev[:] = T
     cs.position_prev[:] = p
     cs.rotation_prev[:, :] = R
     cs.damper_wrench[:] = W_dmp
-    cs.drift_prev[:] = dg
+    cs.port_history[hk % rc.HISTORY, :] = cs.port_wrench
+    cs.damper_history[hk % rc.HISTORY, :] = W_dmp
+    cs.history_k = hk + 1.0
+    cs.pose_meas_prev[0:3] = pm
+    cs.pose_meas_prev[3:12] = Rm.reshape(9)
+    cs.twist_meas_prev[:] = Tm
+    cs.drift_prev[:] = dgo
     cs.tank_J = E
 
     kin = 0.5 * (T[0] * P[0] + T[1] * P[1] + T[2] * P[2] + T[3] * P[3] + T[4] * P[4] + T[5] * P[5])
@@ -559,6 +681,7 @@ class Controller:
         sp["contact_min_N"] = tr.contact_threshold_N
         sp["rotor_headroom"] = tr.rotor_headroom
         sp["state_latency_s"] = c.state_latency_s
+        sp["predict_model"] = 1.0 if c.latency_prediction == "model" else 0.0
         sp["force_slew_N_s"] = tr.force_slew_N_s
         sp["booking_tc_s"] = tk.booking_time_constant_s
         sp["tare_tc_s"] = tr.tare_time_constant_s

@@ -85,6 +85,7 @@ PARAMETERS = np.dtype([
     ("contact_min_N", F8),            # N, estimated normal force below which the contact counts as lost
     ("rotor_headroom", F8),           # 1, share of rotor thrust kept free of the tracking wrench
     ("state_latency_s", F8),          # s, age of the fused state, predicted away
+    ("predict_model", FLAG),          # 1: predict with the delivered wrenches since the sample (0: constant twist)
     ("force_slew_N_s", F8),           # N/s, force command slew limit
     ("booking_tc_s", F8),             # s, time constant pulling the port's twist-based booking to the pose
     ("tare_tc_s", F8),                # s, time constant of the free-flight estimate tare
@@ -109,6 +110,10 @@ MODEL = np.dtype([
     ("M_inv", F8, (6, 6)),      # its inverse
     ("alloc_w", F8, 6),         # 1, allocation weights of the box-constrained allocation
 ], align=True)
+
+#: Periods of delivered wrench the latency prediction can look back (its
+#: ceiling: HISTORY - 1 periods of state age).
+HISTORY = 32
 
 #: What the controller carries from one period to the next.
 STATE = np.dtype([
@@ -141,6 +146,13 @@ STATE = np.dtype([
     ("learnt_s", F8),               # s of free-flight learning so far
     ("thrust_scale_delta", F8, 6),  # 1, learnt thrust scale of each rotor minus 1 (in contact)
     ("saturated_prev", FLAG),       # 1: the last allocation saturated or the tracking wrench was scaled
+    ("wrench_history", F8, (HISTORY, 6)),  # delivered control wrench of the last HISTORY periods (ring), body
+    ("history_k", F8),              # periods pushed into the ring
+    ("ext_wrench_prev", F8, 6),     # the observer's last estimate of the external wrench on the UAV, body
+    ("port_history", F8, (HISTORY, 6)),    # port wrench of the last HISTORY periods (ring, same index)
+    ("damper_history", F8, (HISTORY, 6)),  # damper wrench of the last HISTORY periods (ring, same index)
+    ("pose_meas_prev", F8, 12),     # previous measured (unpredicted) position (3) and attitude (9, row-major)
+    ("twist_meas_prev", F8, 6),     # previous measured body twist
 ], align=True)
 
 #: What one step produces, grouped by concern (each group is one log topic).

@@ -218,7 +218,7 @@ class Autopilot:
         c = self.commander
         if c.mode is not self._nav_mode:
             self._nav_mode = c.mode
-            self.nav.enter(c.mode, self.x)
+            self.nav.enter(c.mode, self.sensor.current)
         self.server.send_heartbeats()
         self._poke()
 
@@ -355,7 +355,7 @@ class Autopilot:
             return np.zeros(6)
         if c.mode is Mode.OFFBOARD and c.sp_kind == SP_ACTUATOR:
             return self.plant.thrust_from_commands(self._cmd)
-        return self.nav.thrust(c.mode, self.x, self.Ts)
+        return self.nav.thrust(c.mode, self.sensor.current, self.Ts)   # PX4's loops: its newest estimate
 
     def _step(self) -> None:
         if self.commander.actuator_driven():
@@ -421,7 +421,7 @@ class Autopilot:
                 self.server.send_landed_state()
         self.nav.landed = self._landed
         c = self.commander
-        if c.armed and c.mode is Mode.AUTO_TAKEOFF and self.nav.takeoff_done(self.x):
+        if c.armed and c.mode is Mode.AUTO_TAKEOFF and self.nav.takeoff_done(self.sensor.current):
             c.auto_transition(Mode.AUTO_LOITER, now, "takeoff complete")
         c.update(now, landed=self._landed)
         if not c.armed and self._landed and now - (self._landed_since_us or now) > 1_000_000:

@@ -162,6 +162,12 @@ class FusedStateSensor:
         return x
 
     @property
+    def current(self) -> np.ndarray:
+        """The newest estimate, undelayed (13-vector): what the autopilot's own
+        loops fly on -- the latency is the way to the offboard computer."""
+        return self.state[SS_LAST:SS_LAST + 13].copy()
+
+    @property
     def age_periods(self) -> int:
         """Age of the state ``measure`` returned last, whole periods."""
         return sample_age(self.state)
