@@ -109,10 +109,13 @@ class VehicleConfig:
 
 
 # The fused-state age the stack flies with (offboard/control/README.md,
-# "Latency"): 10 ms tracks paper-experiment at 0.27 N RMS, 20 ms flips it.
-# The ceiling of link.max_state_latency_s (the measured age the app accepts)
-# and of controller.state_latency_s (the age the controller predicts away).
-MAX_STATE_LATENCY_S = 0.012
+# "Latency"), with the model (Smith) prediction: paper-experiment (100 Hz)
+# tracks <= 0.3 N RMS, passive on every interval, up to 30 ms (40 ms fails);
+# paper-sim (250 Hz) tracks <= 0.32 N up to 24 ms (28 ms: 0.57 N).  The
+# ceiling of link.max_state_latency_s (the measured age the app accepts) and
+# of controller.state_latency_s; the default envelope holds at both rates.
+MAX_STATE_LATENCY_S = 0.030
+DEFAULT_STATE_LATENCY_ENVELOPE_S = 0.025
 
 
 def _rotor_index(v):
@@ -153,7 +156,7 @@ class ControllerConfig:
     damping_translational_Ns_m: list = _fl([10.0, 10.0, 10.0], "N s/m", "K_d linear part, body frame", both(length(3), all_positive))
     damping_rotational_Nms_rad: list = _fl([0.5, 0.5, 0.5], "N m s/rad", "K_d angular part, body frame", both(length(3), all_positive))
     observer_gain_1_s: list = _fl([30.0] * 6, "1/s", "K_o per wrench component (tau, f); time constant 1/K_o", both(length(6), all_positive))
-    state_latency_s: float = _f(0.0, "s", "known age of the fused state; the controller predicts it forward by this much (the stated envelope: <= MAX_STATE_LATENCY_S)", lambda v: None if 0 <= v <= MAX_STATE_LATENCY_S else f"outside the stack's latency envelope [0, {MAX_STATE_LATENCY_S * 1e3:.0f} ms]: beyond it the attitude loop loses its phase margin (paper-experiment flips at 20 ms)")
+    state_latency_s: float = _f(0.0, "s", "known age of the fused state; the controller predicts it forward by this much (the stated envelope: <= MAX_STATE_LATENCY_S)", lambda v: None if 0 <= v <= MAX_STATE_LATENCY_S else f"outside the stack's latency envelope [0, {MAX_STATE_LATENCY_S * 1e3:.0f} ms]: beyond it the attitude loop loses its phase margin even predicted (paper-experiment fails at 40 ms)")
     latency_source: str = _f("measured", "", "the age the prediction uses in the app: 'measured' (the state clock's median age, fed each time it updates, at most link.max_state_latency_s) or 'config' (state_latency_s; the in-process simulation always uses state_latency_s)", one_of("measured", "config"))
     latency_prediction: str = _f("model", "", "how the state's age is predicted away: 'model' (the rigid body driven by the wrenches delivered since the sample: a Smith predictor) or 'twist' (the measured twist held constant)", one_of("model", "twist"))
     model_learning_time_constant_s: float = _f(1.0, "s", "in phases marked tare = true (tool free) the model error the estimate shows (mass, CoM offset, rotor spread, battery sag, steady wind) is learnt with this time constant into the observer's model and the gravity compensation (through the tank port), frozen elsewhere; 0: off", non_negative)
@@ -247,7 +250,7 @@ class LinkConfig:
     max_state_age_s: float = _f(0.02, "s", "a state that reached this host longer ago is never commanded from (the command is skipped, counted late)", positive)
     stall_timeout_s: float = _f(0.25, "s", "no command sent for this long (wall clock: the vehicle flies on a held command) stops the commands; above this VM's scheduler stalls, below COM_OF_LOSS_T", positive)
     command_retry_s: float = _f(0.15, "s", "OFFBOARD/ARM retried this often until acknowledged (faster than COM_OF_LOSS_T)", positive)
-    max_state_latency_s: float = _f(MAX_STATE_LATENCY_S, "s", "the stack's latency envelope: a measured fused-state age (autopilot now minus sample time, median over state_clock_window_s) beyond it refuses the arm (exit 2) or, in flight, hands the vehicle to the autopilot's failsafe", lambda v: None if 0 < v <= MAX_STATE_LATENCY_S else f"must be in (0, {MAX_STATE_LATENCY_S * 1e3:.0f} ms]: beyond it the attitude loop loses its phase margin (paper-experiment flips at 20 ms)")
+    max_state_latency_s: float = _f(DEFAULT_STATE_LATENCY_ENVELOPE_S, "s", "the stack's latency envelope: a measured fused-state age (autopilot now minus sample time, median over state_clock_window_s) beyond it refuses the arm (exit 2) or, in flight, hands the vehicle to the autopilot's failsafe", lambda v: None if 0 < v <= MAX_STATE_LATENCY_S else f"must be in (0, {MAX_STATE_LATENCY_S * 1e3:.0f} ms]: beyond it the attitude loop loses its phase margin even predicted (paper-experiment fails at 40 ms)")
     max_state_jitter_s: float = _f(0.004, "s", "envelope of the age's spread (half the 16-84 % range of the age samples, ~1 std) over state_clock_window_s: beyond it the arm is refused (in flight it is logged; stalls are the watchdog's)", positive)
     state_clock_window_s: float = _f(0.5, "s", "the state's age and jitter are judged over this much of the latest samples", lambda v: None if 0.05 <= v <= 10 else "must be in [0.05, 10]")
     timesync_rate_hz: float = _f(20.0, "Hz", "MAVLink TIMESYNC requests (the autopilot's clock, for the state's age)", lambda v: None if 1 <= v <= 200 else "must be in [1, 200]")

@@ -43,7 +43,8 @@ def test_a_state_older_than_the_envelope_refuses_the_arm_with_the_measured_age(t
     res, ap, app = _fly(["sensor.latency_s=0.03"], transport)
     true_ms = ap.state_age_us() / 1e3                     # the plant's delay: 8 periods of 4 ms
     assert res.status == "refused" and EXIT_CODES[res.status] == 2
-    m = re.search(r"fused state ([\d.]+) ms old \(jitter ([\d.]+) ms\).*envelope of 12\.0 ms", res.message)
+    env_ms = app.cfg.link.max_state_latency_s * 1e3
+    m = re.search(rf"fused state ([\d.]+) ms old \(jitter ([\d.]+) ms\).*envelope of {env_ms:.1f} ms", res.message)
     assert m, res.message
     assert abs(float(m.group(1)) - true_ms) <= 0.2 * true_ms, (m.group(1), true_ms)
     assert "\n" not in res.message
@@ -69,7 +70,7 @@ def test_latency_growing_in_flight_hands_over_to_the_failsafe_before_the_vehicle
     assert res.status == "failsafe" and "LATENCY" in res.message, res.message
     t_trip = float(re.search(r"at t = ([\d.]+) s", res.reason).group(1))
     # not before the true latency left the envelope (sensor call 0 is ~ flight t = 0)
-    t_out = 1.0 + 0.012 / 0.02
+    t_out = 1.0 + app.cfg.link.max_state_latency_s / 0.02
     assert t_out - 0.05 < t_trip < t_out + 1.0, t_trip
     assert np.nanmax(tilt) < 30.0, np.nanmax(tilt)
     # the autopilot's failsafe landed it, upright
@@ -85,14 +86,16 @@ def test_without_the_age_check_the_same_fault_tips_the_vehicle_over(monkeypatch)
     assert np.nanmax(tilt) > 30.0 or res.status == "lost_control", (res.status, np.nanmax(tilt))
 
 
-@pytest.mark.parametrize("transport, realtime", [("udp", False), ("zenoh", False), ("udp", True)],
-                         ids=["udp-lockstep", "zenoh-lockstep", "udp-realtime"])
-def test_inside_the_envelope_no_false_refusal_and_no_trip(transport, realtime):
-    res, ap, app = _fly(["sensor.latency_s=0.008", "controller.state_latency_s=0.008"], transport,
-                        realtime=realtime)
+@pytest.mark.parametrize("transport, realtime, latency", [("udp", False, 0.008), ("zenoh", False, 0.008),
+                                                            ("udp", True, 0.008), ("udp", False, 0.02)],
+                         ids=["udp-lockstep", "zenoh-lockstep", "udp-realtime", "udp-lockstep-20ms"])
+def test_inside_the_envelope_no_false_refusal_and_no_trip(transport, realtime, latency):
+    res, ap, app = _fly([f"sensor.latency_s={latency}"], transport, realtime=realtime)
     assert res.status == "completed", res.message
     assert not any("LATENCY" in t for _, t in res.events)
+    true_ms = ap.state_age_us() / 1e3
     ok = next(t for _, t in res.events if t.startswith("preflight ok"))
     age = float(re.search(r"state age ([\d.]+) ms", ok).group(1))
-    assert 8.0 <= age < 9.5, ok                                  # 2 periods + the loopback
-    assert app.clock.n_total > 0 and 0.008 <= app.clock.age_s < 0.0095
+    assert true_ms <= age < true_ms + 1.5, ok                     # the plant's delay + the loopback
+    # the controller predicted with the measured age
+    assert true_ms * 1e-3 <= float(app.fc.controller.params["state_latency_s"]) < true_ms * 1e-3 + 1.5e-3

@@ -95,17 +95,27 @@ def test_a_wrong_thrust_scale_costs_tank_energy_never_passivity():
 
 def test_the_stack_refuses_a_state_latency_beyond_its_envelope_with_one_line():
     from offboard.config import MAX_STATE_LATENCY_S, ConfigError
-    load_config(sets=[f"controller.state_latency_s={MAX_STATE_LATENCY_S}"])
-    with pytest.raises(ConfigError) as e:
-        load_config(sets=["controller.state_latency_s=0.03"])
-    assert str(e.value).startswith("controller.state_latency_s") and "\n" not in str(e.value)
+    load_config(sets=[f"controller.state_latency_s={MAX_STATE_LATENCY_S}", f"link.max_state_latency_s={MAX_STATE_LATENCY_S}"])
+    for sets in (["controller.state_latency_s=0.04"],                       # beyond the physics
+                 ["controller.state_latency_s=0.02", "link.max_state_latency_s=0.015"],   # beyond the app's limit
+                 ["link.max_state_latency_s=0.04"]):
+        with pytest.raises(ConfigError) as e:
+            load_config(sets=sets)
+        assert str(e.value).split(" ")[0].rstrip(":") in ("controller.state_latency_s", "link.max_state_latency_s")
+        assert "\n" not in str(e.value) and "envelope" in str(e.value) or "must be in" in str(e.value)
 
 
 def test_the_latency_envelope_is_where_the_physics_puts_it():
-    """paper-experiment at 100 Hz: 10 ms (told) still tracks <= 0.5 N RMS,
-    20 ms does not (the vehicle flips in the climb): the envelope (12 ms)
-    lies between."""
-    ok, _ = fly(("scenario.config.sensor.latency_s=0.01",), ("controller.state_latency_s=0.01",))
-    assert ok["force_rms_error_N"] <= 0.5
-    late, v = fly(("scenario.config.sensor.latency_s=0.02",), ("controller.state_latency_s=0.012",))
-    assert late["force_rms_error_N"] > 0.5 and not v["stable"]
+    """paper-experiment at 100 Hz, the age told: predicted through the model
+    (the wrenches delivered since the sample) 30 ms still tracks <= 0.5 N RMS
+    and stays passive on every interval; 40 ms does not track; the old
+    constant-twist prediction already flips at 20 ms.  The envelope (30 ms
+    ceiling, 25 ms by default) lies between."""
+    told = ("link.max_state_latency_s=0.03",)
+    ok, v = fly(("scenario.config.sensor.latency_s=0.03",), told + ("controller.state_latency_s=0.03",))
+    assert ok["force_rms_error_N"] <= 0.5 and v["stable"] and v["passive_every_interval"]
+    late, _ = fly(("scenario.config.sensor.latency_s=0.04",), told + ("controller.state_latency_s=0.03",))
+    assert late["force_rms_error_N"] > 0.5
+    twist, tv = fly(("scenario.config.sensor.latency_s=0.02",),
+                    told + ("controller.state_latency_s=0.02", "controller.latency_prediction=twist"))
+    assert twist["force_rms_error_N"] > 0.5 and not tv["stable"]
