@@ -111,30 +111,36 @@ def _predict(cs, model, sp, n_back, p, R, T):
     J = model.J
     m = sp.mass_kg
     Ts = sp.Ts_s
+    g = sp.gravity_m_s2
     H = rc.HISTORY
     k = int(cs.history_k)
     w = T[:3].copy()
     vb = T[3:].copy()
-    g = np.array([0.0, 0.0, sp.gravity_m_s2])
     Jw = mv(J, w)
     Ji = _inv3(J)
+    lt = cs.learnt_torque_Nm
+    lf = cs.learnt_force_N
+    ext = cs.ext_wrench_prev
+    a = np.empty(6)
     for j in range(n_back):
         W = cs.wrench_history[(k - n_back + j) % H]
-        Wg = mtv(R, g)
-        fl = mtv(R, cs.learnt_force_N)
-        d = momentum_drift(J, m, np.concatenate((w, vb)))
+        # body-frame momentum rates: control + drift (J w x w, m v x w) + gravity + learnt + external
+        a[0] = W[0] + (Jw[1] * w[2] - Jw[2] * w[1]) + lt[0] + ext[0]
+        a[1] = W[1] + (Jw[2] * w[0] - Jw[0] * w[2]) + lt[1] + ext[1]
+        a[2] = W[2] + (Jw[0] * w[1] - Jw[1] * w[0]) + lt[2] + ext[2]
+        a[3] = W[3] + m * (vb[1] * w[2] - vb[2] * w[1]) + ext[3]
+        a[4] = W[4] + m * (vb[2] * w[0] - vb[0] * w[2]) + ext[4]
+        a[5] = W[5] + m * (vb[0] * w[1] - vb[1] * w[0]) + ext[5]
         for i in range(3):
-            Jw[i] += Ts * (W[i] + d[i] + cs.learnt_torque_Nm[i] + cs.ext_wrench_prev[i])
-        w = mv(Ji, Jw)
-        dv = np.empty(3)
+            a[3 + i] += m * g * R[2, i] + R[0, i] * lf[0] + R[1, i] * lf[1] + R[2, i] * lf[2]
         for i in range(3):
-            dv[i] = (W[3 + i] + d[3 + i] + m * Wg[i] + fl[i] + cs.ext_wrench_prev[3 + i]) / m
+            Jw[i] += Ts * a[i]
+            vb[i] += Ts * a[3 + i] / m
         for i in range(3):
-            vb[i] += Ts * dv[i]
+            w[i] = Ji[i, 0] * Jw[0] + Ji[i, 1] * Jw[1] + Ji[i, 2] * Jw[2]
         Rn = mm(R, so3_exp(w * Ts))
-        vn = mv(Rn, vb)
         for i in range(3):
-            p[i] += Ts * vn[i]
+            p[i] += Ts * (Rn[i, 0] * vb[0] + Rn[i, 1] * vb[1] + Rn[i, 2] * vb[2])
         # the body velocity is carried in the body: rotate it with the body
         R[:, :] = Rn
     T[:3] = w
