@@ -609,15 +609,6 @@ class OffboardApp:
             raise Refused(f"the fused state arrives at {got:.0f} Hz, the controller needs {rate:.0f} Hz")
         if time.monotonic() - self._last_state_wall > 0.5:
             raise Refused("the estimator stopped: no fused state for > 0.5 s")
-        lc, clk = self.cfg.link, self.clock
-        if self.link.measures_state_age:
-            if clk.n < clk.min_samples:
-                raise Refused(f"the fused state's age cannot be measured ({clk.n} age samples in "
-                              f"{lc.state_clock_window_s:.1f} s: no TIMESYNC answers / publication stamps)")
-            why = clk.verdict(lc.max_state_latency_s, lc.max_state_jitter_s)
-            if why:
-                raise Refused(why)
-            self._feed_age()
         x = self.x
         if not all_finite(x) or np.max(np.abs(x["position"])) > 1e4:
             raise Refused("the estimate is not finite or not local (|position| > 10 km)")
@@ -631,6 +622,15 @@ class OffboardApp:
         why = await self.link.check_autopilot()
         if why:
             raise Refused(why)
+        lc, clk = self.cfg.link, self.clock
+        if self.link.measures_state_age:
+            if clk.n < clk.min_samples:
+                raise Refused(f"the fused state's age cannot be measured ({clk.n} age samples in "
+                              f"{lc.state_clock_window_s:.1f} s: no TIMESYNC answers / publication stamps)")
+            why = clk.verdict(lc.max_state_latency_s, lc.max_state_jitter_s)
+            if why:
+                raise Refused(why)
+            self._feed_age()
         # load the compiled controller now, not in the first control period,
         # and keep what exists out of the garbage collector's full passes
         warm_fc = FlightComputer(self.cfg, self.sc)

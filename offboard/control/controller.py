@@ -179,7 +179,10 @@ def controller_step(cs, meas, ref, sp, model, out):
     omega = meas.angular_velocity
     lat = sp.state_latency_s
     n_back = min(int(lat / Ts + 0.5), rc.HISTORY - 1, int(cs.history_k))
-    if lat > 0.0 and (sp.predict_model < 0.5 or n_back == 0):
+    # (the model prediction acts in whole periods: an age under half a period,
+    # e.g. the loopback's 0.1 ms, predicts nothing -- a lockstep flight over a
+    # link stays the in-process flight bit for bit)
+    if lat > 0.0 and sp.predict_model < 0.5:
         # the fused state is lat seconds old: predict it to now with the
         # measured twist (constant over lat), so that the delay does not eat
         # the attitude loop's phase margin
