@@ -178,11 +178,13 @@ def controller_step(cs, meas, ref, sp, model, out):
     vel = meas.velocity
     omega = meas.angular_velocity
     lat = sp.state_latency_s
-    n_back = min(int(lat / Ts + 0.5), rc.HISTORY - 1, int(cs.history_k))
+    n_want = min(int(lat / Ts + 0.5), rc.HISTORY - 1)
+    n_back = min(n_want, int(cs.history_k))
     # (the model prediction acts in whole periods: an age under half a period,
     # e.g. the loopback's 0.1 ms, predicts nothing -- a lockstep flight over a
-    # link stays the in-process flight bit for bit)
-    if lat > 0.0 and sp.predict_model < 0.5:
+    # link stays the in-process flight bit for bit; until the ring holds the
+    # periods since the sample, the first steps predict with the twist)
+    if lat > 0.0 and (sp.predict_model < 0.5 or n_back < n_want):
         # the fused state is lat seconds old: predict it to now with the
         # measured twist (constant over lat), so that the delay does not eat
         # the attitude loop's phase margin
@@ -197,7 +199,7 @@ def controller_step(cs, meas, ref, sp, model, out):
     # against the wrench delivered over the period that ended at the sample
     # (model prediction; with none, or a constant-twist one, it reads the
     # state the law uses, as before)
-    aligned = lat > 0.0 and sp.predict_model > 0.5 and n_back > 0
+    aligned = lat > 0.0 and sp.predict_model > 0.5 and n_back > 0 and n_back == n_want
     Po = np.empty(6)
     Po[:3] = mv(J, T[:3])
     Po[3:] = m * T[3:]
