@@ -109,8 +109,13 @@ class VehicleConfig:
 
 
 # The fused-state age the stack flies with (offboard/control/README.md,
-# "Latency"): 10 ms tracks paper-experiment at 0.27 N RMS, 20 ms flips it.
-MAX_STATE_LATENCY_S = 0.012
+# "Latency"), with the model (Smith) prediction: paper-experiment (100 Hz)
+# tracks <= 0.3 N RMS, passive on every interval, up to 30 ms (40 ms fails);
+# paper-sim (250 Hz) tracks <= 0.32 N up to 24 ms (28 ms: 0.57 N).  The
+# ceiling of link.max_state_latency_s (the measured age the app accepts) and
+# of controller.state_latency_s; the default envelope holds at both rates.
+MAX_STATE_LATENCY_S = 0.030
+DEFAULT_STATE_LATENCY_ENVELOPE_S = 0.025
 
 
 def _rotor_index(v):
@@ -151,7 +156,9 @@ class ControllerConfig:
     damping_translational_Ns_m: list = _fl([10.0, 10.0, 10.0], "N s/m", "K_d linear part, body frame", both(length(3), all_positive))
     damping_rotational_Nms_rad: list = _fl([0.5, 0.5, 0.5], "N m s/rad", "K_d angular part, body frame", both(length(3), all_positive))
     observer_gain_1_s: list = _fl([30.0] * 6, "1/s", "K_o per wrench component (tau, f); time constant 1/K_o", both(length(6), all_positive))
-    state_latency_s: float = _f(0.0, "s", "known age of the fused state; the controller predicts it forward by this much (the stated envelope: <= MAX_STATE_LATENCY_S)", lambda v: None if 0 <= v <= MAX_STATE_LATENCY_S else f"outside the stack's latency envelope [0, {MAX_STATE_LATENCY_S * 1e3:.0f} ms]: beyond it the attitude loop loses its phase margin (paper-experiment flips at 20 ms)")
+    state_latency_s: float = _f(0.0, "s", "known age of the fused state; the controller predicts it forward by this much (the stated envelope: <= MAX_STATE_LATENCY_S)", lambda v: None if 0 <= v <= MAX_STATE_LATENCY_S else f"outside the stack's latency envelope [0, {MAX_STATE_LATENCY_S * 1e3:.0f} ms]: beyond it the attitude loop loses its phase margin even predicted (paper-experiment fails at 40 ms)")
+    latency_source: str = _f("measured", "", "the age the prediction uses in the app: 'measured' (the state clock's median age, fed each time it updates, at most link.max_state_latency_s) or 'config' (state_latency_s; the in-process simulation always uses state_latency_s)", one_of("measured", "config"))
+    latency_prediction: str = _f("model", "", "how the state's age is predicted away: 'model' (the rigid body driven by the wrenches delivered since the sample: a Smith predictor) or 'twist' (the measured twist held constant)", one_of("model", "twist"))
     model_learning_time_constant_s: float = _f(1.0, "s", "in phases marked tare = true (tool free) the model error the estimate shows (mass, CoM offset, rotor spread, battery sag, steady wind) is learnt with this time constant into the observer's model and the gravity compensation (through the tank port), frozen elsewhere; 0: off", non_negative)
     model_learning_max_force_N: float = _f(4.0, "N", "bound of the learnt force (~25 % of the weight); a larger residual is a contact, not a model error: learning pauses", positive)
     model_learning_max_torque_Nm: float = _f(0.6, "N m", "bound of the learnt torque (a 2 cm CoM offset is ~0.3 N m)", positive)
@@ -206,6 +213,9 @@ class SensorConfig:
     pos_bias_m: list = _fl([0.0, 0.0, 0.0], "m", "constant position bias, NED", length(3))
     latency_s: float = _f(0.0, "s", "age of the state when the controller reads it (the model delays by whole control periods: rounded to the nearest)", non_negative)
     rate_hz: float = _f(0.0, "Hz", "fused-state stream rate (0: every control period); between updates the last estimate is held", non_negative)
+    latency_growth_s_per_s: float = _f(0.0, "s/s", "latency fault: from latency_growth_start_s the state's age grows this fast (periods without a fresh sample send nothing, as PX4); 0: off", lambda v: None if 0 <= v <= 0.5 else "must be in [0, 0.5]")
+    latency_growth_start_s: float = _f(0.0, "s", "flight time (from the sensor's first sample) at which the latency starts to grow", non_negative)
+    latency_growth_max_s: float = _f(0.1, "s", "the latency grows by at most this much", lambda v: None if 0 <= v <= 1.0 else "must be in [0, 1]")
 
 
 @dataclass(frozen=True)
@@ -245,6 +255,10 @@ class LinkConfig:
     max_state_age_s: float = _f(0.02, "s", "a state that reached this host longer ago is never commanded from (the command is skipped, counted late)", positive)
     stall_timeout_s: float = _f(0.25, "s", "no command sent for this long (wall clock: the vehicle flies on a held command) stops the commands; above this VM's scheduler stalls, below COM_OF_LOSS_T", positive)
     command_retry_s: float = _f(0.15, "s", "OFFBOARD/ARM retried this often until acknowledged (faster than COM_OF_LOSS_T)", positive)
+    max_state_latency_s: float = _f(DEFAULT_STATE_LATENCY_ENVELOPE_S, "s", "the stack's latency envelope: a measured fused-state age (autopilot now minus sample time, median over state_clock_window_s) beyond it refuses the arm (exit 2) or, in flight, hands the vehicle to the autopilot's failsafe", lambda v: None if 0 < v <= MAX_STATE_LATENCY_S else f"must be in (0, {MAX_STATE_LATENCY_S * 1e3:.0f} ms]: beyond it the attitude loop loses its phase margin even predicted (paper-experiment fails at 40 ms)")
+    max_state_jitter_s: float = _f(0.004, "s", "envelope of the age's spread (half the 16-84 % range of the age samples, ~1 std) over state_clock_window_s: beyond it the arm is refused (in flight it is logged; stalls are the watchdog's)", positive)
+    state_clock_window_s: float = _f(0.5, "s", "the state's age and jitter are judged over this much of the latest samples", lambda v: None if 0.05 <= v <= 10 else "must be in [0.05, 10]")
+    timesync_rate_hz: float = _f(20.0, "Hz", "MAVLink TIMESYNC requests (the autopilot's clock, for the state's age)", lambda v: None if 1 <= v <= 200 else "must be in [1, 200]")
     signing_key: str = _f("", "", "path of a MAVLink 2 signing key file (32 bytes or hex); empty: unsigned")
 
 
@@ -446,6 +460,10 @@ def validate(cfg: Config) -> Config:
         raise ConfigError(f"vehicle.rotor_min_thrust_N = {v.rotor_min_thrust_N}: at or above the hover thrust per rotor ({hover:.2f} N)")
     if not t.min_J < t.initial_J <= t.max_J:
         raise ConfigError(f"tank.initial_J = {t.initial_J}: must satisfy tank.min_J < initial_J <= tank.max_J ({t.min_J} .. {t.max_J})")
+    lat, env = cfg.controller.state_latency_s, cfg.link.max_state_latency_s
+    if lat > env:
+        raise ConfigError(f"controller.state_latency_s = {lat}: outside the stack's latency envelope "
+                          f"link.max_state_latency_s = {env * 1e3:.1f} ms (the app refuses such a state)")
     return cfg
 
 
