@@ -46,6 +46,10 @@ class SimLinkError(RuntimeError):
     """The linked simulation did not fly to the end: the message says why."""
 
 
+class SimLinkRefused(SimLinkError):
+    """The app refused to fly (preflight: latency, rate, autopilot...): the message says why."""
+
+
 async def fly_linked(cfg: Config, sc: Scenario, transport: str = "udp", realtime: bool = False, *,
                      sinks=(), seed: int | None = None, signing_key: bytes | None = None,
                      app_signing_key: bytes | None = ..., true_vehicle=None, app_kwargs=None,
@@ -157,6 +161,8 @@ def run_sim(cfg: Config, scenario: Scenario, transport: str = "udp", realtime: b
     res, ap, app = asyncio.run(fly_linked(cfg, scenario, transport, realtime, sinks=sinks, seed=seed,
                                           signing_key=signing_key, true_vehicle=true_vehicle, **kw))
     total = time.perf_counter() - wall0
+    if res.n_flight == 0 and res.status == "refused":
+        raise SimLinkRefused(f"hexa sim over {transport}: the app refused to fly: {res.message}")
     if res.n_flight == 0:
         raise SimLinkError(f"hexa sim over {transport}: no period flown: {res.status}: {res.message}")
     return SimResult(summarize_linked(res, app, ap, eff, scenario, transport, realtime, total), res.record, eff, scenario)

@@ -22,6 +22,13 @@ class FlightFailed(CommandFailed):
     prefix = "flight failed"
 
 
+class FlightRefused(CommandFailed):
+    """The app refused to fly before arming, as ``hexa fly`` would (exit 2)."""
+
+    exit_code = 2
+    prefix = "refused"
+
+
 def fly_simulation(cfg: Config, sc: Scenario, *, transport: str = "udp", realtime: bool = False,
                    quiet: bool = False, signing_key: bytes | None = None) -> dict:
     from sitl.world import TRUTH
@@ -32,10 +39,12 @@ def fly_simulation(cfg: Config, sc: Scenario, *, transport: str = "udp", realtim
             from sitl.inproc import run_inproc
             result = run_inproc(cfg, sc, sinks=sinks, realtime=realtime)
         else:
-            from sitl.linked import SimLinkError, run_sim
+            from sitl.linked import SimLinkError, SimLinkRefused, run_sim
             try:
                 result = run_sim(cfg, sc, transport=transport, realtime=realtime, sinks=sinks,
                                  signing_key=signing_key)
+            except SimLinkRefused as e:
+                raise FlightRefused(str(e)) from None
             except SimLinkError as e:
                 raise FlightFailed(str(e)) from None
         summary = dict(result.summary)

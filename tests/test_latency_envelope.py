@@ -99,3 +99,14 @@ def test_inside_the_envelope_no_false_refusal_and_no_trip(transport, realtime, l
     assert true_ms <= age < true_ms + 1.5, ok                     # the plant's delay + the loopback
     # the controller predicted with the measured age
     assert true_ms * 1e-3 <= float(app.fc.controller.params["state_latency_s"]) < true_ms * 1e-3 + 1.5e-3
+
+
+def test_hexa_sim_refusing_a_late_state_exits_2_with_the_measured_age_in_one_line(tmp_path, capsys):
+    """The operator's command says what ``hexa fly`` says: exit 2 and one line
+    naming the measured age and the envelope, no flight."""
+    from offboard.cli import main
+    rc = main(["sim", "--no-log", "--no-telemetry", "--quiet", "--set", "sensor.latency_s=0.03",
+               "--set", "scenario.duration_s=3"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2, err
+    assert len(err) == 1 and err[0].startswith("hexa: refused:") and re.search(r"fused state [\d.]+ ms old", err[0]), err
