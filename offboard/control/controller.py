@@ -396,7 +396,6 @@ def controller_step(cs, meas, ref, sp, model, out):
     D1 = 0.0
     D2 = 0.0
     E1 = 0.0
-    E_pred = 0.0
     E_ahead = 0.0
     E2 = 0.0
     P_hat = cs.p_hat.copy()
@@ -440,15 +439,6 @@ def controller_step(cs, meas, ref, sp, model, out):
             w_port = cs.port_wrench.copy()
             tw_prev = cs.twist_prev.copy()
             tw_now = T
-        # The prediction's own port: the law (spring, gravity compensation)
-        # was applied at the predicted pose; the conservative law is the one
-        # at the pose measured for that same instant (known now, L later).
-        # Their difference did work that no storage holds: booked here like
-        # the port, with the same displacement (zero without prediction).
-        book_pred = aligned and cs.law_meas_ok > 0.5
-        w_pred = np.zeros(6)
-        if book_pred:
-            w_pred = cs.law_history[ja] - cs.law_meas_prev
         kc = min(1.0, Ts / sp.booking_tc_s)
         for i in range(6):
             D1 -= w_dmp[i] * dpose[i]
@@ -457,9 +447,6 @@ def controller_step(cs, meas, ref, sp, model, out):
             corr = kc * r
             cs.booking_drift[i] = r - corr
             E1 += w_port[i] * (dtw + corr)
-            if book_pred:
-                E_pred += w_pred[i] * (dtw + corr)
-        E1 += E_pred
         if aligned:
             # Booked ahead: the exact booking above is L late, and over those
             # L the truth already holds what the ports did (an impact, a lost
@@ -609,21 +596,6 @@ def controller_step(cs, meas, ref, sp, model, out):
     for i in range(6):
         W_dmp[i] = -Kd[i] * T[i]
     H_spr = spring_energy(R_ec, xi, Kt, Go)
-    if aligned:
-        # the same law at the measured (unpredicted) pose of the sample: what
-        # the next step books the predicted law against
-        Rme = _rtr(RC, Rm)
-        xim = mtv(RC, pm + mv(Rm, r_tip) - pC)
-        Wme = spring_wrench(Rme, xim, Kt, Go)
-        Wm = np.empty(6)
-        _to_body(Rm, r_tip, Wme[:3], Wme[3:], Wm)
-        gm = mtv(Rm, np.array([0.0, 0.0, sp.gravity_m_s2]))
-        for i in range(3):
-            Wm[3 + i] -= m * gm[i]
-        cs.law_meas_prev[:] = Wm
-        cs.law_meas_ok = 1.0
-    else:
-        cs.law_meas_ok = 0.0
 
     # -- PI wrench tracking (22) on the normal force, ERRATA sign -----------
     dB = mtv(R, ref.direction)
@@ -834,8 +806,6 @@ def controller_step(cs, meas, ref, sp, model, out):
     cs.damper_wrench[:] = W_dmp
     cs.port_history[hk % rc.HISTORY, :] = cs.port_wrench
     cs.damper_history[hk % rc.HISTORY, :] = W_dmp
-    for i in range(6):
-        cs.law_history[hk % rc.HISTORY, i] = W_spr[i] - Wg[i]
     cs.history_k = hk + 1.0
     cs.pose_meas_prev[0:3] = pm
     cs.pose_meas_prev[3:12] = Rm.reshape(9)
@@ -866,7 +836,6 @@ def controller_step(cs, meas, ref, sp, model, out):
     tk.beta = beta
     tk.d1_J = D1
     tk.port_energy_J = E1
-    tk.prediction_J = E_pred
     tk.ahead_J = E_ahead
     tk.reference_move_J = h_ref
     tk.reference_held = ref_held

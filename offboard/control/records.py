@@ -177,9 +177,6 @@ STATE = np.dtype([
     ("damper_history", F8, (HISTORY, 6)),  # damper wrench of the last HISTORY periods (ring, same index)
     ("pose_meas_prev", F8, 12),     # previous measured (unpredicted) position (3) and attitude (9, row-major)
     ("twist_meas_prev", F8, 6),     # previous measured body twist
-    ("law_history", F8, (HISTORY, 6)),     # conservative law W_spr - W_g as applied (predicted pose), ring, same index
-    ("law_meas_prev", F8, 6),       # the same law at the previous measured (unpredicted) pose, body
-    ("law_meas_ok", FLAG),          # 1: law_meas_prev holds a measured-pose law of the previous aligned step
     ("booked_ahead", F8, (HISTORY, 2)),    # J, port (E1) and damper (D1) energy of each period booked ahead on the prediction (ring)
 ], align=True)
 
@@ -209,7 +206,6 @@ OUTPUTS = np.dtype([
         ("beta", FLAG),                  # beta of eq. (35): 1 tank accepts energy
         ("d1_J", F8),                    # J, damper dissipation D1 over the last period (34)
         ("port_energy_J", F8),           # J, what the tank port (tracking + saturation/lag residual) drew (E1)
-        ("prediction_J", F8),            # J, of E1: the law at the predicted minus at the measured pose, booked L late
         ("ahead_J", F8),                 # J, of E1: booked ahead on the predicted twist minus its correction by the measured
         ("reference_move_J", F4),        # J, energy paid for command-frame moves this step
         ("reference_held", FLAG),        # 1: the tank could not pay a command-frame move
