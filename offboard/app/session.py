@@ -122,7 +122,8 @@ class OffboardApp:
         self._last_tu = -1
         self._last_state_wall = 0.0
         self._n_states = 0
-        self._arrivals = None
+        self._window = None                # time_usec of the states of the preflight rate window
+        self._window_full = None
         self._start_on_ack = None          # command whose ACCEPTED ack starts the flight
         self._stop_on_ack = None           # command whose ACCEPTED ack ends commanding (AUTO_LAND)
         # flight state
@@ -153,6 +154,9 @@ class OffboardApp:
         self._nan_out = None                 # the outputs of a row not commanded (all NaN)
         self._n_commanded = 0                # rows recorded while commanding (the rest: landing, failsafe)
         self._prime_cmd = np.zeros(6)
+        self._prime_t0_us = None             # time_usec of the first state a priming command answered
+        self._primed = None                  # set once prime_s of autopilot time has been primed
+        self._last_prime_wall = 0.0
 
     # ------------------------------------------------------------------
         # sinks that show link health (telemetry) ask the app for it
@@ -293,11 +297,16 @@ class OffboardApp:
         self._last_tu = tu
         self._last_state_wall = time.monotonic()
         self._n_states += 1
-        if self._arrivals is not None:
-            self._arrivals.append(self._last_state_wall)
+        win = self._window
+        if win is not None:
+            win.append(tu)
+            if len(win) >= self.cfg.link.preflight_states:
+                self._window_full.set()
         self._x_new, self.x = self.x, x
         self.have_state = True
         if not self.commanding:
+            if self._priming:
+                self._answer_prime(tu, x)
             self._record_uncommanded(tu, x)
             return
         stamp = self.link.rx_stamp_ns
@@ -460,19 +469,36 @@ class OffboardApp:
         timeout = self.command_timeout_s if timeout is None else timeout
         return await self.link.command(cmd, *params, retries=retries, timeout=timeout)
 
+    def _hover_command(self, x) -> np.ndarray:
+        """Rotor commands for hover of the model at the attitude of ``x``."""
+        a = self.fc.controller.airframe
+        R = quat_to_rot(x["q"]) if x is not None and all_finite(x) else np.eye(3)
+        W = np.zeros(6)
+        W[3:] = R.T @ np.array([0.0, 0.0, -self.cfg.vehicle.mass_kg * self.cfg.vehicle.gravity_m_s2])
+        lam_hover, _ = a.allocate(W)
+        thrust_to_command(lam_hover, a.lam_max, a.curve_k, self._prime_cmd)
+        return self._prime_cmd
+
+    def _answer_prime(self, tu: int, x) -> None:
+        """Before OFFBOARD (PX4 rule: a setpoint stream first), every state is
+        answered by a hover command echoing its time_usec, and the priming
+        lasts ``prime_s`` of the autopilot's clock (the states' time_usec):
+        on a vehicle that is the wall clock; a lockstep plant lets it pass as
+        fast as the two answer each other."""
+        self.link.send_rotors(tu, self._hover_command(x))
+        self._last_prime_wall = time.monotonic()
+        if self._prime_t0_us is None:
+            self._prime_t0_us = tu
+        elif tu - self._prime_t0_us >= self.prime_s * 1e6 and self._primed is not None:
+            self._primed.set()
+
     async def _prime_loop(self) -> None:
-        """Rotor commands before OFFBOARD (PX4 rule): hover for the model at the
-        current attitude, time_usec 0 (they answer no state)."""
-        ctl = self.fc.controller
-        a = ctl.airframe
-        lam_hover = np.empty(6)
+        """The stream's floor: when no state was answered for 20 ms (the states
+        paused), a hover command with time_usec 0 (it answers no state)."""
         while self._priming:
-            R = quat_to_rot(self.x["q"]) if self.have_state else np.eye(3)
-            W = np.zeros(6)
-            W[3:] = R.T @ np.array([0.0, 0.0, -self.cfg.vehicle.mass_kg * self.cfg.vehicle.gravity_m_s2])
-            lam_hover, _ = a.allocate(W)
-            thrust_to_command(lam_hover, a.lam_max, a.curve_k, self._prime_cmd)
-            self.link.send_rotors(0, self._prime_cmd)
+            if time.monotonic() - self._last_prime_wall >= 0.02:
+                self.link.send_rotors(0, self._hover_command(self.x if self.have_state else None))
+                self._last_prime_wall = time.monotonic()
             await asyncio.sleep(0.02)
 
     # ------------------------------------------------------------------
@@ -549,10 +575,15 @@ class OffboardApp:
             raise Refused(f"thrust margin {margin:.2f} x hover (< 1.3): vehicle.rotor_max_thrust_N too low for the mass")
         # state rate and estimator health
         # the median interval: one scheduling hiccup of a busy machine is no slow stream
-        self._arrivals = []
-        await asyncio.sleep(0.5)
-        arr, self._arrivals = self._arrivals, None
-        got = 1.0 / float(np.median(np.diff(arr))) if len(arr) > 5 else 0.0
+        # measured on the states' own clock (time_usec): N states, not a sleep
+        n = self.cfg.link.preflight_states
+        self._window, self._window_full = [], asyncio.Event()
+        try:
+            await asyncio.wait_for(self._window_full.wait(), max(1.0, 3.0 * n / rate))
+        except asyncio.TimeoutError:
+            pass
+        arr, self._window = self._window, None
+        got = 1e6 / float(np.median(np.diff(arr))) if len(arr) > 5 and np.median(np.diff(arr)) > 0 else 0.0
         check = getattr(self.link, "preflight_problem", None)     # a zenoh link: PX4's message versions
         problem = (await check()) if check is not None else ""
         if problem:
@@ -598,10 +629,12 @@ class OffboardApp:
 
     async def _take_over(self) -> None:
         self.stage = "prime"
+        self._prime_t0_us = None
+        self._primed = asyncio.Event()
         self._priming = True
         loop = asyncio.get_running_loop()
         loop.create_task(self._prime_loop())
-        await self._sleep_unless_abort(self.prime_s)
+        await self._wait_primed()
         if self.confirm is not None:
             ok = await self.confirm()
             if not ok:
@@ -632,10 +665,16 @@ class OffboardApp:
         elif self.stage != "flight":
             self._begin_flight()
 
-    async def _sleep_unless_abort(self, s: float) -> None:
-        t_end = time.monotonic() + s
-        while not self._abort and time.monotonic() < t_end:
-            await asyncio.sleep(min(0.05, max(0.0, t_end - time.monotonic())))
+    async def _wait_primed(self) -> None:
+        """Until ``prime_s`` of the autopilot's clock has been primed (or an abort)."""
+        t_start = time.monotonic()
+        while not self._abort and not self._primed.is_set():
+            if time.monotonic() - max(self._last_state_wall, t_start) > 0.5:
+                raise Refused("the estimator stopped while priming: no fused state for > 0.5 s")
+            try:
+                await asyncio.wait_for(self._primed.wait(), 0.05)
+            except asyncio.TimeoutError:
+                pass
 
     async def _watchdog(self) -> None:
         while True:
@@ -661,6 +700,7 @@ class OffboardApp:
     async def _wait_disarmed(self) -> tuple[str, str]:
         t_end = time.monotonic() + self.land_timeout_s
         asked_disarm = False
+        landed_wall = None
         while self.armed:
             silent = time.monotonic() - self._last_hb_wall
             if silent > self.link_lost_s:
@@ -672,14 +712,20 @@ class OffboardApp:
                 msg = f"still armed {self.land_timeout_s:.0f} s after the end of the flight: take over manually"
                 self._event(msg, logging.ERROR)
                 return (self._status or "error"), (self._message + "; " if self._message else "") + msg
+            wait = 0.5
             if self.link.landed == LANDED_ON_GROUND and not asked_disarm and self.stage == "landing":
-                await asyncio.sleep(2.0)
-                if self.armed:
+                # the autopilot disarms by itself (COM_DISARM_LAND); asked after 2 s only if it did not
+                landed_wall = landed_wall or time.monotonic()
+                wait = 2.0 - (time.monotonic() - landed_wall)
+                if wait <= 0:
                     asked_disarm = True
                     await self._command(CMD_DISARM)
+                    continue
+            else:
+                landed_wall = None
             self._hb_seen.clear()
             try:
-                await asyncio.wait_for(self._hb_seen.wait(), 0.5)
+                await asyncio.wait_for(self._hb_seen.wait(), min(0.5, wait))
             except asyncio.TimeoutError:
                 pass
         self.stage = "done"

@@ -193,6 +193,7 @@ class MavlinkServer:
             if ls.odom_every_step:
                 if odom is None:
                     odom = streams.build(self.ap, mav.MAVLINK_MSG_ID_ODOMETRY)
+                    odom.time_usec = self.ap.last_state_us     # the stamp an answer echoes (frozen: not now)
                 ls.ep.send(odom)
         self.service()
 
@@ -217,6 +218,8 @@ class MavlinkServer:
                     msg = streams.build(self.ap, msgid)
                     if msg is not None:
                         ls.ep.send(msg)
+                        if msgid == odom_id:      # frozen: the state a lockstep answer may echo
+                            self.ap.last_state_us = msg.time_usec
                     # keep the schedule (the average rate) unless hopelessly behind
                     due = wall + iv if due is None or due < wall - 3 * iv else due + iv
                     nd[msgid] = due

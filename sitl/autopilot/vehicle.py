@@ -19,7 +19,12 @@ publishes the new state; the autopilot clock is then the physics clock
   more than ``lockstep_grace_s`` of wall time, the plant steps on its own at
   real-time pace holding the last command (so COM_OF_LOSS_T elapses and the
   failsafe engages exactly as on a real vehicle) until a matching command
-  resyncs it.  When the autopilot itself flies (hold, land, return, position
+  resyncs it.  Frozen (disarmed, before the flight), a command answering
+  the last published state advances the autopilot clock by one period and
+  publishes the (frozen) state again, so a client's setpoint stream before
+  OFFBOARD (PX4 wants > 1 s of it) passes in the autopilot's time, as fast
+  as client and plant answer each other -- never slower than the wall
+  clock, which keeps running when nobody answers.  When the autopilot itself flies (hold, land, return, position
   setpoints) or the vehicle falls disarmed, it steps as fast as it can.
 - ``realtime``: one step per ``Ts`` of wall clock, commands are held
   (zero-order hold) between steps, like a real vehicle.
@@ -94,6 +99,8 @@ class Autopilot:
         self._last_answered_wall = 0.0
         self._answered = True
         self._rt_wall0 = 0.0
+        self._first_answer = True     # the flight's first answer may wait for the client's first control step
+        self._Ts_us = int(round(self.Ts * 1e6))
         self._cmd = np.zeros(6)
         self._cmd_time_us = 0
         self._nav_mode = self.commander.mode
@@ -227,11 +234,26 @@ class Autopilot:
             self.setpoint(SP_ACTUATOR)
         else:
             self.commander.sp_kind = SP_ACTUATOR
-        if self.lockstep and self.running and tu == self.last_state_us and self.commander.actuator_driven():
-            self._answered = True
-            self._last_answered_wall = time.monotonic()
-            self._step()
+        if self.lockstep and tu == self.last_state_us:
+            if self.running:
+                if self.commander.actuator_driven():
+                    self._answered = True
+                    self._first_answer = False
+                    self._last_answered_wall = time.monotonic()
+                    self._step()
+            else:
+                self._frozen_step()
         return CMD_USED
+
+    def _frozen_step(self) -> None:
+        """Lockstep, physics frozen: one period of autopilot time passes (at
+        least: the clock never runs slower than the wall clock) and the frozen
+        state goes out again, stamped with the new time."""
+        self._frozen_at_us = max(self.now_us(), self.last_state_us + self._Ts_us)
+        self._frozen_at_wall = time.monotonic()
+        self.commander.update(self._frozen_at_us, landed=self._landed)
+        if not self.running:
+            self._publish_state()
 
     # ------------------------------------------------------------------
     # the run loop
@@ -283,7 +305,7 @@ class Autopilot:
             # waiting for the command that answers the last state
             late = wall - max(self._last_answered_wall, self._last_publish_wall if self._answered else 0.0)
             # the first answer of a flight may wait for the client's first control step
-            grace = self.lockstep_grace_s if self._cmd_time_us else max(1.0, self.lockstep_grace_s)
+            grace = max(1.0, self.lockstep_grace_s) if self._first_answer else self.lockstep_grace_s
             if late < grace:
                 return grace - late
             self._answered = False    # free-running until a command answers a state again
@@ -308,6 +330,7 @@ class Autopilot:
         self._last_step_wall = wall
         self._last_answered_wall = wall
         self._answered = True
+        self._first_answer = True
         self._event(f"physics running (t0 = {self._run_start_us} us)")
         self._publish_state()
 
@@ -348,7 +371,7 @@ class Autopilot:
     def _publish_state(self) -> None:
         now = self.now_us()
         self.last_state_us = now
-        if self.record_truth:
+        if self.record_truth and self.running:
             self._truth[now] = self.probe.sample_plant(np.full((), np.nan, TRUTH))
         self._last_publish_wall = time.monotonic()
         self.server.state_published()
