@@ -462,12 +462,21 @@ def _decode_actuator(payload: bytes):
     return _ACT(t[0], t[9], t[10], t[11], list(t[1:9]))
 
 
+_odom_rest = [None, None, None, b""]     # covariances and tail last encoded, and their bytes
+
+
 def _payload_odometry(m) -> bytes:
     q = m.q
-    return b"".join((_ODOM_HEAD.pack(m.time_usec, m.x, m.y, m.z, q[0], q[1], q[2], q[3], m.vx, m.vy, m.vz,
-                                     m.rollspeed, m.pitchspeed, m.yawspeed),
-                     struct.pack("<21f", *m.pose_covariance), struct.pack("<21f", *m.velocity_covariance),
-                     _ODOM_TAIL.pack(m.frame_id, m.child_frame_id, m.reset_counter, m.estimator_type, m.quality)))
+    head = _ODOM_HEAD.pack(m.time_usec, m.x, m.y, m.z, q[0], q[1], q[2], q[3], m.vx, m.vy, m.vz,
+                           m.rollspeed, m.pitchspeed, m.yawspeed)
+    # the covariances and the frame ids rarely change: encoded again only when they do
+    c = _odom_rest
+    tail = (m.frame_id, m.child_frame_id, m.reset_counter, m.estimator_type, m.quality)
+    if c[0] != m.pose_covariance or c[1] != m.velocity_covariance or c[2] != tail:
+        c[3] = b"".join((struct.pack("<21f", *m.pose_covariance), struct.pack("<21f", *m.velocity_covariance),
+                         _ODOM_TAIL.pack(*tail)))
+        c[0], c[1], c[2] = list(m.pose_covariance), list(m.velocity_covariance), tail
+    return head + c[3]
 
 
 def _payload_actuator(m) -> bytes:
@@ -695,7 +704,10 @@ class MavlinkEndpoint:
         return out
 
     def _on_readable(self) -> None:
-        self.serve()
+        # one datagram per wake-up: the selector is level-triggered, so what is
+        # left is served at the next round, and the common case (one datagram
+        # waiting, lockstep) costs no second read that can only fail
+        self.serve(1 if self._datagrams else None)
 
     def serve(self, limit: int | None = None) -> int:
         """Read (at most ``limit`` datagrams or reads) and hand every

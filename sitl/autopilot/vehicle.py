@@ -51,6 +51,8 @@ from .params import Params
 
 log = logging.getLogger("hexa.plant")
 
+_TRUTH_RING = 256       # truth rows kept for the app (lockstep hands each out within one period)
+
 # what a rotor command did (the front end counts it)
 CMD_USED, CMD_DUPLICATE, CMD_OUT_OF_ORDER = "used", "duplicate", "out of order"
 
@@ -70,7 +72,14 @@ class Autopilot:
         self.sensor = FusedStateSensor(cfg.sensor, self.rate_hz, cfg.sim.seed if seed is None else seed)
         self.probe = TruthProbe(self.plant, None, scenario, cfg.vehicle.mass_kg)
         self.record_truth = record_truth
-        self._truth: dict[int, np.ndarray] = {}
+        self._truth: dict[int, np.ndarray] = {}       # time_usec -> a row of the ring, until handed out
+        # the truth rows live in a ring (no allocation per step); a row not
+        # handed out before the ring comes round again is dropped
+        self._truth_ring = np.full(_TRUTH_RING, np.nan, TRUTH)
+        self._truth_raw = self._truth_ring.view(np.uint8).reshape(_TRUTH_RING, TRUTH.itemsize)
+        self._truth_nan = np.full(1, np.nan, TRUTH).view(np.uint8)      # a NaN row's bytes (reset by a byte copy)
+        self._truth_key = [None] * _TRUTH_RING
+        self._truth_i = 0
         self.lockstep_grace_s = lockstep_grace_s
         self.events: list[tuple[float, str]] = []     # (autopilot time s, text)
         # parameters, declared once; the config's COM_OF_LOSS_T is the default
@@ -359,7 +368,7 @@ class Autopilot:
         pl = self.plant
         lam = self._rotor_thrust()
         pl.advance(lam, self.Ts)
-        self.charge_used_As += (0.3 + 0.45 * float(pl.rotor_thrust.sum())) * self.Ts
+        self.charge_used_As += (0.3 + 0.45 * sum(pl.rotor_thrust.tolist())) * self.Ts
         self.k += 1
         self.steps_total += 1
         self._last_step_wall = time.monotonic()
@@ -372,7 +381,15 @@ class Autopilot:
         now = self.now_us()
         self.last_state_us = now
         if self.record_truth and self.running:
-            self._truth[now] = self.probe.sample_plant(np.full((), np.nan, TRUTH))
+            i = self._truth_i
+            self._truth_i = (i + 1) % _TRUTH_RING
+            old = self._truth_key[i]
+            if old is not None:
+                self._truth.pop(old, None)
+            self._truth_raw[i] = self._truth_nan
+            r = self._truth_ring[i, ...]
+            self._truth_key[i] = now
+            self._truth[now] = self.probe.sample_plant(r)
         self._last_publish_wall = time.monotonic()
         self.server.state_published()
 
