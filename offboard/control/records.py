@@ -193,8 +193,13 @@ def new(dtype: np.dtype, n: int | None = None) -> np.ndarray:
 
 
 def assign(dst, src) -> None:
-    """Copy record ``src`` into record ``dst`` (same dtype)."""
-    dst[...] = src
+    """Copy record ``src`` into record ``dst`` (same dtype).  A 0-d record is
+    copied as the one element of a 1-d view: numpy's ``dst[...] = src`` on a
+    0-d structured array goes field by field (3-15 us, this is 0.3 us)."""
+    if dst.ndim == 0:
+        dst.reshape(1)[0] = src
+    else:
+        dst[...] = src
 
 
 def wrench6(w) -> np.ndarray:

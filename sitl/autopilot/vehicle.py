@@ -120,6 +120,7 @@ class Autopilot:
         self._wake = None
         self._task = None
         self.overruns = 0
+        self.frozen_steps = 0         # lockstep, frozen: periods of autopilot time passed on answers
         self.answered_in_time = 0     # steps whose command answered the previous state
         self.answered_late = 0
         self.server = MavlinkServer(self, signing_key)
@@ -260,6 +261,7 @@ class Autopilot:
         state goes out again, stamped with the new time."""
         self._frozen_at_us = max(self.now_us(), self.last_state_us + self._Ts_us)
         self._frozen_at_wall = time.monotonic()
+        self.frozen_steps += 1
         self.commander.update(self._frozen_at_us, landed=self._landed)
         if not self.running:
             self._publish_state()
