@@ -6,6 +6,11 @@
   Pixhawk on the other end of the link), the app at 250 Hz; state-in ->
   command-out latency in the app (from the ODOMETRY leaving the socket to
   the SET_ACTUATOR_CONTROL_TARGET handed to it), median and p99.
+- ``whole_process``: ``hexa sim`` (paper-sim, UDP lockstep, log and
+  telemetry on: its defaults) and ``hexa --help`` timed as whole processes
+  from the outside (interpreter start, imports, compiled-kernel load,
+  plant, handshake, flight, landing, summary), median of 5 after one
+  warm-up; and the setup the flight's summary reports (``setup_wall_s``).
 - ``realtime_1khz``: the same at 1 kHz control: achieved command rate,
   missed periods, and whether 1 kHz is sustained (>= 99 % of the periods
   answered: the command for each state back before the plant's next
@@ -37,6 +42,32 @@ def lockstep_rtf(duration_s: float | None = None) -> dict:
     s = run_sim(cfg, sc, "udp").summary
     return {"sim_time_s": s["sim_time_s"], "wall_time_s": s["wall_time_s"], "real_time_factor": s["real_time_factor"],
             "app_latency_median_us": s["link"]["latency_us"]["median"]}
+
+
+def whole_process(runs: int = 5) -> dict:
+    """Wall seconds of ``hexa sim`` and ``hexa --help`` as processes (median of
+    ``runs`` after one warm-up), with the last flight's real-time factor and setup."""
+    import tempfile
+    hexa = [sys.executable, "-m", "offboard.cli"]
+
+    def timed(args, cwd):
+        t0 = time.perf_counter()
+        p = subprocess.run(hexa + args, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        return time.perf_counter() - t0, p.returncode
+
+    with tempfile.TemporaryDirectory() as d:
+        sim = ["sim", "--quiet", "--log-dir", d, "--json", os.path.join(d, "s.json")]
+        out = {}
+        for name, args in (("hexa_sim", sim), ("hexa_help", ["--help"])):
+            timed(args, d)
+            walls, codes = zip(*(timed(args, d) for _ in range(runs)))
+            out[f"{name}_wall_s_median"] = float(np.median(walls))
+            out[f"{name}_wall_s_min"] = float(np.min(walls))
+            out[f"{name}_exit_codes"] = sorted(set(codes))
+        s = json.loads(open(os.path.join(d, "s.json")).read())
+    out["hexa_sim_real_time_factor"] = s["real_time_factor"]
+    out["hexa_sim_setup_wall_s"] = s["setup_wall_s"]
+    return out
 
 
 def realtime(rate_hz: float, duration_s: float) -> dict:
@@ -86,12 +117,13 @@ def realtime_figures(res, app, plant_out: str, rate_hz: float, duration_s: float
 
 
 def run() -> dict:
-    out = {"lockstep_udp_paper_sim": lockstep_rtf()}
+    out = {"lockstep_udp_paper_sim": lockstep_rtf(), "whole_process": whole_process()}
     out["realtime_250hz"] = realtime(250.0, 10.0)
     r = realtime(1000.0, 5.0)
     r["sustained"] = bool(r["status"] == "completed" and r["in_time_fraction"] >= 0.99 and r["missed_periods"] == 0)
     out["realtime_1khz"] = r
-    out["targets"] = {"lockstep_rtf_min": 30.0, "latency_median_us_max": 200.0, "latency_p99_us_max": 1000.0}
+    out["targets"] = {"lockstep_rtf_min": 50.0, "latency_median_us_max": 200.0, "latency_p99_us_max": 1000.0,
+                      "hexa_sim_wall_s_max": 2.0, "hexa_help_wall_s_max": 0.3}
     return out
 
 
