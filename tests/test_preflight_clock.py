@@ -137,3 +137,25 @@ def test_after_landing_the_app_asks_for_a_disarm_only_when_the_autopilot_does_no
     assert res.status == "completed" and not ap.armed
     disarms = [text for _, text in ap.events if text.startswith("Disarmed")]
     assert disarms == [says]
+
+
+def test_a_stall_in_the_priming_restarts_its_count_as_px4s_stream_rule_does():
+    # the app stalls 0.7 s (a compile, a busy machine) after 50 primed states: the
+    # plant's frozen clock runs on, PX4 sees a gap > 0.5 s and restarts the stream;
+    # the app must count prime_s again from there, or its ARM is refused
+    import time as _time
+    cfg, sc = _short()
+
+    def stall_once(app):
+        orig = app._answer_prime
+        n = {"k": 0}
+
+        def answer(tu, x):
+            n["k"] += 1
+            if n["k"] == 50:
+                _time.sleep(0.7)
+            orig(tu, x)
+        app._answer_prime = answer
+    res, ap, app = _fly(cfg, sc, on_app=stall_once)
+    assert res.status == "completed", res.message
+    assert ap.commander.sp_stream_start_us > ap.commander_stream_start_us      # the plant did restart the stream

@@ -51,6 +51,8 @@ from .watchdog import DUPLICATE, FRESH, STALE, StateWatchdog
 
 log = logging.getLogger("hexa.app")
 
+_STREAM_GAP_US = 500_000        # PX4: setpoints further apart than this (< 2 Hz) are no stream
+
 EXIT_CODES = {"completed": 0, "refused": 2, "failsafe": 3, "lost_control": 3, "aborted": 4, "error": 1}
 
 
@@ -155,6 +157,7 @@ class OffboardApp:
         self._n_commanded = 0                # rows recorded while commanding (the rest: landing, failsafe)
         self._prime_cmd = np.zeros(6)
         self._prime_t0_us = None             # time_usec of the first state a priming command answered
+        self._prime_last_us = 0
         self._primed = None                  # set once prime_s of autopilot time has been primed
         self._last_prime_wall = 0.0
 
@@ -487,9 +490,10 @@ class OffboardApp:
         fast as the two answer each other."""
         self.link.send_rotors(tu, self._hover_command(x))
         self._last_prime_wall = time.monotonic()
-        if self._prime_t0_us is None:
-            self._prime_t0_us = tu
-        elif tu - self._prime_t0_us >= self.prime_s * 1e6 and self._primed is not None:
+        if self._prime_t0_us is None or tu - self._prime_last_us > _STREAM_GAP_US:
+            self._prime_t0_us = tu        # PX4 counts a stream from its last gap > 0.5 s: so does the app
+        self._prime_last_us = tu
+        if tu - self._prime_t0_us >= self.prime_s * 1e6 and self._primed is not None:
             self._primed.set()
 
     async def _prime_loop(self) -> None:
@@ -611,6 +615,7 @@ class OffboardApp:
         # and keep what exists out of the garbage collector's full passes
         warm_fc = FlightComputer(self.cfg, self.sc)
         warm_fc.tick(0.0, x.copy())
+        self._hover_command(x)            # the priming's kernels too (a compile there would break the stream)
         self.loss_of_control.warm(x)
         warm_truth = getattr(self.truth_source, "warm", None)     # simulation truth kernels, if any
         if callable(warm_truth):

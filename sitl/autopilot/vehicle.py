@@ -275,7 +275,9 @@ class Autopilot:
         self.server.attach(loop)
         # everything imported and compiled so far is permanent: a full
         # collection must not scan it in the middle of a control period
-        gc.collect()
+        # (frozen, not collected first: a full pass over ~120k import-time
+        # objects costs 60 ms of start-up and frees next to nothing)
+        gc.collect(1)
         gc.freeze()
         self._frozen_at_wall = time.monotonic()
         try:

@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from offboard._jit import njit
-from offboard.airframe import rotor_lag
+from offboard.airframe import command_to_thrust, rotor_lag
 from offboard.geometry import mv, rot_times_exp
 from .contact import W_SIZE, contact_force
 
@@ -482,7 +482,6 @@ class Plant:
                       self.M, self.r_tip, self.feet, self.walls, self.truth)
 
     def thrust_from_commands(self, cmd) -> np.ndarray:
-        from offboard.airframe import command_to_thrust
         out = np.empty(6)
         command_to_thrust(np.asarray(cmd, float), self.q[Q_LAM_MAX], self.curve_k, out)
         return out
