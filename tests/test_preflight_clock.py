@@ -103,6 +103,7 @@ def test_an_app_that_does_not_prime_is_refused_by_the_plants_setpoint_stream_rul
         async def primed():
             return None
         app._wait_primed = primed
+        app._check_state_clock = lambda: None        # (the latency envelope is judged after priming)
     res, ap, app = _fly(cfg, sc, on_app=no_priming)
     assert res.status == "refused"
     assert "offboard signal lost" in res.message or "no setpoint stream" in res.message, res.message
