@@ -96,6 +96,9 @@ def test_inside_the_envelope_no_false_refusal_and_no_trip(transport, realtime, l
     true_ms = ap.state_age_us() / 1e3
     ok = next(t for _, t in res.events if t.startswith("fused state within the latency envelope"))
     age = float(re.search(r"state age ([\d.]+) ms", ok).group(1))
-    assert true_ms <= age < true_ms + 1.5, ok                     # the plant's delay + the loopback
+    # the plant's delay + the loopback; TIMESYNC halves the round trip, so the
+    # estimate may fall short of the truth by a few us when the two legs differ
+    slack_ms = 0.05
+    assert true_ms - slack_ms <= age < true_ms + 1.5, ok
     # the controller predicted with the measured age
-    assert true_ms * 1e-3 <= float(app.fc.controller.params["state_latency_s"]) < true_ms * 1e-3 + 1.5e-3
+    assert (true_ms - slack_ms) * 1e-3 <= float(app.fc.controller.params["state_latency_s"]) < true_ms * 1e-3 + 1.5e-3

@@ -433,6 +433,7 @@ def load_signing_key(path: str | os.PathLike) -> bytes:
 _HDR = struct.Struct("<BBBBBBBHB")
 _ODOM = mavlink2.MAVLink_odometry_message
 _ACT = mavlink2.MAVLink_set_actuator_control_target_message
+_TSYNC = mavlink2.MAVLink_timesync_message     # asked every 50 ms of state time (the state's age): 1 in ~12 periods
 _ODOM_HEAD = struct.Struct("<Q13f")     # time_usec, x y z, q[4], vx vy vz, rates: 60 bytes
 _ODOM_TAIL = struct.Struct("<BBBBb")   # frame_id, child_frame_id, reset_counter, estimator_type, quality
 _ODOM_SIZE = _ODOM.unpacker.size
@@ -479,6 +480,15 @@ def _payload_odometry(m) -> bytes:
     return head + c[3]
 
 
+def _decode_timesync(payload: bytes):
+    t = _TSYNC.unpacker.unpack(payload.ljust(_TSYNC.unpacker.size, b"\0"))
+    return _TSYNC(*t)
+
+
+def _payload_timesync(m) -> bytes:
+    return _TSYNC.unpacker.pack(m.tc1, m.ts1)
+
+
 def _payload_actuator(m) -> bytes:
     c = m.controls
     return _ACT.unpacker.pack(m.time_usec, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7],
@@ -486,8 +496,9 @@ def _payload_actuator(m) -> bytes:
 
 
 _FAST_DECODE = {mavlink2.MAVLINK_MSG_ID_ODOMETRY: (_decode_odometry, _ODOM.crc_extra),
-                mavlink2.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: (_decode_actuator, _ACT.crc_extra)}
-_FAST_ENCODE = {_ODOM: _payload_odometry, _ACT: _payload_actuator}
+                mavlink2.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: (_decode_actuator, _ACT.crc_extra),
+                mavlink2.MAVLINK_MSG_ID_TIMESYNC: (_decode_timesync, _TSYNC.crc_extra)}
+_FAST_ENCODE = {_ODOM: _payload_odometry, _ACT: _payload_actuator, _TSYNC: _payload_timesync}
 
 
 # ---------------------------------------------------------------------------

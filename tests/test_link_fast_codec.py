@@ -1,0 +1,59 @@
+"""The endpoint's own encoder/decoder for the per-period messages (ODOMETRY,
+SET_ACTUATOR_CONTROL_TARGET, TIMESYNC) sends pymavlink's very bytes and
+reads back pymavlink's very values; a bad CRC is still caught and counted."""
+from __future__ import annotations
+
+import math
+
+import pytest
+from pymavlink.dialects.v20 import common as mav
+
+from offboard.mavlink.links import MavlinkEndpoint, UdpTransport
+
+NAN21 = [float("nan")] + [0.0] * 20
+
+
+def _pair():
+    a = UdpTransport(("127.0.0.1", 0), None)
+    b = UdpTransport(("127.0.0.1", 0), ("127.0.0.1", a.local[1]))
+    return a, MavlinkEndpoint(b, 1, 1), MavlinkEndpoint(a, 255, 190)
+
+
+MESSAGES = [
+    mav.MAVLink_odometry_message(123456789, mav.MAV_FRAME_LOCAL_NED, mav.MAV_FRAME_BODY_FRD, 0.1, -2.5, -1.0,
+                                 [0.9, 0.1, -0.2, 0.3], 0.5, 0.0, -0.25, 0.01, 0.0, 3.0, NAN21, NAN21, 0,
+                                 mav.MAV_ESTIMATOR_TYPE_MOCAP, 100),
+    mav.MAVLink_set_actuator_control_target_message(987654, 0, 1, 1, [0.5, 0.25, 0.0, 1.0, 0.125, 0.75, 0.0, 0.0]),
+    mav.MAVLink_timesync_message(0, 1_765_432_100_000_123),
+    mav.MAVLink_timesync_message(987_654_321_000, 5),
+    mav.MAVLink_timesync_message(0, 0),          # an all-zero payload: MAVLink 2 truncates it to one byte
+]
+
+
+def _same(x, y) -> bool:
+    if isinstance(x, list):
+        return len(x) == len(y) and all(_same(u, v) for u, v in zip(x, y))
+    if isinstance(x, float) and math.isnan(x):
+        return isinstance(y, float) and math.isnan(y)
+    return x == y
+
+
+@pytest.mark.parametrize("msg", MESSAGES, ids=lambda m: m.get_type())
+def test_the_fast_codec_sends_and_reads_what_pymavlink_does(msg):
+    rx, ep, peer = _pair()
+    ref = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    ref.seq = ep.mav.seq
+    want = msg.pack(ref)
+    ep.send(msg)
+    got = rx.read(1)[0]
+    assert bytes(got) == want
+    back = peer.feed(got)
+    slow = mav.MAVLink(None).parse_buffer(want)
+    assert len(back) == 1 and len(slow) == 1
+    for name in msg.get_fieldnames():
+        assert _same(getattr(back[0], name), getattr(slow[0], name)), name
+    assert back[0].get_srcSystem() == 1 and back[0].get_srcComponent() == 1
+    # one flipped CRC bit: not accepted, counted
+    bad = bytearray(want)
+    bad[-1] ^= 0x01
+    assert peer.feed(bytes(bad)) == [] and peer.counters.rx_bad_crc == 1
