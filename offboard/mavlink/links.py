@@ -433,6 +433,7 @@ def load_signing_key(path: str | os.PathLike) -> bytes:
 _HDR = struct.Struct("<BBBBBBBHB")
 _ODOM = mavlink2.MAVLink_odometry_message
 _ACT = mavlink2.MAVLink_set_actuator_control_target_message
+_TSYNC = mavlink2.MAVLink_timesync_message     # asked every 50 ms of state time (the state's age): 1 in ~12 periods
 _ODOM_HEAD = struct.Struct("<Q13f")     # time_usec, x y z, q[4], vx vy vz, rates: 60 bytes
 _ODOM_TAIL = struct.Struct("<BBBBb")   # frame_id, child_frame_id, reset_counter, estimator_type, quality
 _ODOM_SIZE = _ODOM.unpacker.size
@@ -462,12 +463,30 @@ def _decode_actuator(payload: bytes):
     return _ACT(t[0], t[9], t[10], t[11], list(t[1:9]))
 
 
+_odom_rest = [None, None, None, b""]     # covariances and tail last encoded, and their bytes
+
+
 def _payload_odometry(m) -> bytes:
     q = m.q
-    return b"".join((_ODOM_HEAD.pack(m.time_usec, m.x, m.y, m.z, q[0], q[1], q[2], q[3], m.vx, m.vy, m.vz,
-                                     m.rollspeed, m.pitchspeed, m.yawspeed),
-                     struct.pack("<21f", *m.pose_covariance), struct.pack("<21f", *m.velocity_covariance),
-                     _ODOM_TAIL.pack(m.frame_id, m.child_frame_id, m.reset_counter, m.estimator_type, m.quality)))
+    head = _ODOM_HEAD.pack(m.time_usec, m.x, m.y, m.z, q[0], q[1], q[2], q[3], m.vx, m.vy, m.vz,
+                           m.rollspeed, m.pitchspeed, m.yawspeed)
+    # the covariances and the frame ids rarely change: encoded again only when they do
+    c = _odom_rest
+    tail = (m.frame_id, m.child_frame_id, m.reset_counter, m.estimator_type, m.quality)
+    if c[0] != m.pose_covariance or c[1] != m.velocity_covariance or c[2] != tail:
+        c[3] = b"".join((struct.pack("<21f", *m.pose_covariance), struct.pack("<21f", *m.velocity_covariance),
+                         _ODOM_TAIL.pack(*tail)))
+        c[0], c[1], c[2] = list(m.pose_covariance), list(m.velocity_covariance), tail
+    return head + c[3]
+
+
+def _decode_timesync(payload: bytes):
+    t = _TSYNC.unpacker.unpack(payload.ljust(_TSYNC.unpacker.size, b"\0"))
+    return _TSYNC(*t)
+
+
+def _payload_timesync(m) -> bytes:
+    return _TSYNC.unpacker.pack(m.tc1, m.ts1)
 
 
 def _payload_actuator(m) -> bytes:
@@ -477,8 +496,9 @@ def _payload_actuator(m) -> bytes:
 
 
 _FAST_DECODE = {mavlink2.MAVLINK_MSG_ID_ODOMETRY: (_decode_odometry, _ODOM.crc_extra),
-                mavlink2.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: (_decode_actuator, _ACT.crc_extra)}
-_FAST_ENCODE = {_ODOM: _payload_odometry, _ACT: _payload_actuator}
+                mavlink2.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: (_decode_actuator, _ACT.crc_extra),
+                mavlink2.MAVLINK_MSG_ID_TIMESYNC: (_decode_timesync, _TSYNC.crc_extra)}
+_FAST_ENCODE = {_ODOM: _payload_odometry, _ACT: _payload_actuator, _TSYNC: _payload_timesync}
 
 
 # ---------------------------------------------------------------------------
@@ -695,7 +715,10 @@ class MavlinkEndpoint:
         return out
 
     def _on_readable(self) -> None:
-        self.serve()
+        # one datagram per wake-up: the selector is level-triggered, so what is
+        # left is served at the next round, and the common case (one datagram
+        # waiting, lockstep) costs no second read that can only fail
+        self.serve(1 if self._datagrams else None)
 
     def serve(self, limit: int | None = None) -> int:
         """Read (at most ``limit`` datagrams or reads) and hand every

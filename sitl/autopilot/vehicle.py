@@ -24,7 +24,12 @@ holding the command.
   more than ``lockstep_grace_s`` of wall time, the plant steps on its own at
   real-time pace holding the last command (so COM_OF_LOSS_T elapses and the
   failsafe engages exactly as on a real vehicle) until a matching command
-  resyncs it.  When the autopilot itself flies (hold, land, return, position
+  resyncs it.  Frozen (disarmed, before the flight), a command answering
+  the last published state advances the autopilot clock by one period and
+  publishes the (frozen) state again, so a client's setpoint stream before
+  OFFBOARD (PX4 wants > 1 s of it) passes in the autopilot's time, as fast
+  as client and plant answer each other -- never slower than the wall
+  clock, which keeps running when nobody answers.  When the autopilot itself flies (hold, land, return, position
   setpoints) or the vehicle falls disarmed, it steps as fast as it can.
 - ``realtime``: one step per ``Ts`` of wall clock, commands are held
   (zero-order hold) between steps, like a real vehicle.
@@ -51,6 +56,8 @@ from .params import Params
 
 log = logging.getLogger("hexa.plant")
 
+_TRUTH_RING = 256       # truth rows kept for the app (lockstep hands each out within one period)
+
 # what a rotor command did (the front end counts it)
 CMD_USED, CMD_DUPLICATE, CMD_OUT_OF_ORDER = "used", "duplicate", "out of order"
 
@@ -70,7 +77,14 @@ class Autopilot:
         self.sensor = FusedStateSensor(cfg.sensor, self.rate_hz, cfg.sim.seed if seed is None else seed)
         self.probe = TruthProbe(self.plant, None, scenario, cfg.vehicle.mass_kg)
         self.record_truth = record_truth
-        self._truth: dict[int, np.ndarray] = {}
+        self._truth: dict[int, np.ndarray] = {}       # time_usec -> a row of the ring, until handed out
+        # the truth rows live in a ring (no allocation per step); a row not
+        # handed out before the ring comes round again is dropped
+        self._truth_ring = np.full(_TRUTH_RING, np.nan, TRUTH)
+        self._truth_raw = self._truth_ring.view(np.uint8).reshape(_TRUTH_RING, TRUTH.itemsize)
+        self._truth_nan = np.full(1, np.nan, TRUTH).view(np.uint8)      # a NaN row's bytes (reset by a byte copy)
+        self._truth_key = [None] * _TRUTH_RING
+        self._truth_i = 0
         self.lockstep_grace_s = lockstep_grace_s
         self.events: list[tuple[float, str]] = []     # (autopilot time s, text)
         # parameters, declared once; the config's COM_OF_LOSS_T is the default
@@ -99,6 +113,8 @@ class Autopilot:
         self._last_answered_wall = 0.0
         self._answered = True
         self._rt_wall0 = 0.0
+        self._first_answer = True     # the flight's first answer may wait for the client's first control step
+        self._Ts_us = int(round(self.Ts * 1e6))
         self._cmd = np.zeros(6)
         self._cmd_time_us = 0
         self._nav_mode = self.commander.mode
@@ -109,6 +125,7 @@ class Autopilot:
         self._wake = None
         self._task = None
         self.overruns = 0
+        self.frozen_steps = 0         # lockstep, frozen: periods of autopilot time passed on answers
         self.answered_in_time = 0     # steps whose command answered the previous state
         self.answered_late = 0
         self.server = MavlinkServer(self, signing_key)
@@ -258,11 +275,27 @@ class Autopilot:
             self.setpoint(SP_ACTUATOR)
         else:
             self.commander.sp_kind = SP_ACTUATOR
-        if self.lockstep and self.running and tu == self.last_state_us and self.commander.actuator_driven():
-            self._answered = True
-            self._last_answered_wall = time.monotonic()
-            self._step()
+        if self.lockstep and tu == self.last_state_us:
+            if self.running:
+                if self.commander.actuator_driven():
+                    self._answered = True
+                    self._first_answer = False
+                    self._last_answered_wall = time.monotonic()
+                    self._step()
+            else:
+                self._frozen_step()
         return CMD_USED
+
+    def _frozen_step(self) -> None:
+        """Lockstep, physics frozen: one period of autopilot time passes (at
+        least: the clock never runs slower than the wall clock) and the frozen
+        state goes out again, stamped with the new time."""
+        self._frozen_at_us = max(self.now_us(), self.last_state_us + self.state_age_us() + self._Ts_us)
+        self._frozen_at_wall = time.monotonic()
+        self.frozen_steps += 1
+        self.commander.update(self._frozen_at_us, landed=self._landed)
+        if not self.running:
+            self._publish_state()
 
     # ------------------------------------------------------------------
     # the run loop
@@ -273,7 +306,9 @@ class Autopilot:
         self.server.attach(loop)
         # everything imported and compiled so far is permanent: a full
         # collection must not scan it in the middle of a control period
-        gc.collect()
+        # (frozen, not collected first: a full pass over ~120k import-time
+        # objects costs 60 ms of start-up and frees next to nothing)
+        gc.collect(1)
         gc.freeze()
         self._frozen_at_wall = time.monotonic()
         try:
@@ -314,7 +349,7 @@ class Autopilot:
             # waiting for the command that answers the last state
             late = wall - max(self._last_answered_wall, self._last_publish_wall if self._answered else 0.0)
             # the first answer of a flight may wait for the client's first control step
-            grace = self.lockstep_grace_s if self._cmd_time_us else max(1.0, self.lockstep_grace_s)
+            grace = max(1.0, self.lockstep_grace_s) if self._first_answer else self.lockstep_grace_s
             if late < grace:
                 return grace - late
             self._answered = False    # free-running until a command answers a state again
@@ -339,6 +374,7 @@ class Autopilot:
         self._last_step_wall = wall
         self._last_answered_wall = wall
         self._answered = True
+        self._first_answer = True
         self._event(f"physics running (t0 = {self._run_start_us} us)")
         self._publish_state()
 
@@ -368,7 +404,7 @@ class Autopilot:
         for _ in range(64):
             lam = self._rotor_thrust()
             pl.advance(lam, self.Ts)
-            self.charge_used_As += (0.3 + 0.45 * float(pl.rotor_thrust.sum())) * self.Ts
+            self.charge_used_As += (0.3 + 0.45 * sum(pl.rotor_thrust.tolist())) * self.Ts
             self.k += 1
             self.steps_total += 1
             self._last_step_wall = time.monotonic()
@@ -388,8 +424,16 @@ class Autopilot:
     def _publish_state(self) -> None:
         now = self.now_us() - self.state_age_us()
         self.last_state_us = now
-        if self.record_truth:
-            self._truth[now] = self.probe.sample_plant(np.full((), np.nan, TRUTH))
+        if self.record_truth and self.running:
+            i = self._truth_i
+            self._truth_i = (i + 1) % _TRUTH_RING
+            old = self._truth_key[i]
+            if old is not None:
+                self._truth.pop(old, None)
+            self._truth_raw[i] = self._truth_nan
+            r = self._truth_ring[i, ...]
+            self._truth_key[i] = now
+            self._truth[now] = self.probe.sample_plant(r)
         self._last_publish_wall = time.monotonic()
         self.server.state_published()
 
