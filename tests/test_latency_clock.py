@@ -118,3 +118,22 @@ def test_zenoh_stamps_give_the_age_directly():
         c.on_age(8_000 + (k % 3) * 100, 1_000_000 + k * 4_000)
     assert c.age_s == pytest.approx(0.0081, abs=1e-4)
     assert c.n == 100                                            # 0.4 s of samples, all in the window
+
+
+def test_the_figures_are_the_median_and_half_the_16_84_spread_of_the_window_and_follow_each_new_sample():
+    """The figures are cached per sample: every new sample must move them, and
+    they equal numpy's median / 16-84 % percentiles of the samples in the window."""
+    rng = np.random.default_rng(3)
+    c = StateClock(window_s=0.5)
+    ages = []
+    for k in range(200):
+        age = 0.01 + 0.004 * rng.standard_normal()
+        c.on_age(age * 1e6, 1_000_000 + k * 10_000)       # 10 ms apart: the window holds the last 51
+        ages.append(age)
+        w = np.array(ages[-51:])
+        assert c.age_s == pytest.approx(float(np.median(w)), abs=1e-12)
+        if k == 0:
+            assert np.isnan(c.jitter_s)                      # one sample has no spread
+            continue
+        lo, hi = np.percentile(w, [16.0, 84.0])
+        assert c.jitter_s == pytest.approx(0.5 * (hi - lo), abs=1e-12)

@@ -29,9 +29,8 @@ the envelope ('' inside, or too few samples to judge).
 """
 from __future__ import annotations
 
+import math
 from collections import deque
-
-import numpy as np
 
 
 class StateClock:
@@ -43,6 +42,7 @@ class StateClock:
         self._last_rx_ns = None
         self.n_total = 0
         self.rejected = 0                    # answers that could not be related to a state
+        self._fig = None                     # (age, jitter) of the current window, once computed
 
     # -- feeding -----------------------------------------------------------
     def on_state(self, sample_us: int, rx_ns: int) -> None:
@@ -71,6 +71,7 @@ class StateClock:
     def _add(self, sample_us: int, age_s: float) -> None:
         s = self._samples
         s.append((sample_us, age_s))
+        self._fig = None
         self.n_total += 1
         cut = sample_us - self.window_us
         while s and s[0][0] < cut:
@@ -81,21 +82,21 @@ class StateClock:
     def n(self) -> int:
         return len(self._samples)
 
-    def _ages(self) -> np.ndarray:
-        return np.fromiter((a for _, a in self._samples), float, len(self._samples))
+    def _figures(self) -> tuple[float, float]:
+        """(median age, half the 16-84 % spread), numpy's linear percentiles,
+        computed once per new sample (the control step asks several times)."""
+        if self._fig is None:
+            a = sorted(x for _, x in self._samples)
+            self._fig = (_pct(a, 50.0), 0.5 * (_pct(a, 84.0) - _pct(a, 16.0)) if len(a) >= 2 else float("nan"))
+        return self._fig
 
     @property
     def age_s(self) -> float:
-        if not self._samples:
-            return float("nan")
-        return float(np.median(self._ages()))
+        return self._figures()[0]
 
     @property
     def jitter_s(self) -> float:
-        if len(self._samples) < 2:
-            return float("nan")
-        lo, hi = np.percentile(self._ages(), [16.0, 84.0])
-        return float(0.5 * (hi - lo))
+        return self._figures()[1]
 
     def verdict(self, max_age_s: float, max_jitter_s: float) -> str:
         """'' inside the envelope (or not enough samples yet); else one line."""
@@ -112,3 +113,13 @@ class StateClock:
 
     def describe(self) -> str:
         return f"state age {self.age_s * 1e3:.1f} ms, jitter {self.jitter_s * 1e3:.1f} ms ({self.n} samples)"
+
+
+def _pct(a: list, q: float) -> float:
+    """The q-th percentile of the sorted list ``a`` (numpy's default, linear)."""
+    if not a:
+        return float("nan")
+    i = q / 100.0 * (len(a) - 1)
+    lo = math.floor(i)
+    hi = min(lo + 1, len(a) - 1)
+    return a[lo] + (a[hi] - a[lo]) * (i - lo)
