@@ -248,8 +248,12 @@ def test_bad_states_duplicates_and_reorders_at_the_app_are_counted_and_the_fligh
         last = []
         k = REG.key("vehicle_odometry")
 
+        ours = set()                 # what this injector put: never taken as the vehicle's state
+
         def on(sample):
-            last.append(sample.payload.to_bytes())
+            b = sample.payload.to_bytes()
+            if b not in ours:
+                last.append(b)
         sub = s.declare_subscriber(k, on)
         try:
             while not stop.is_set():
@@ -262,9 +266,11 @@ def test_bad_states_duplicates_and_reorders_at_the_app_are_counted_and_the_fligh
                 bad_q.q = np.float32([0.5, 0.0, 0.0, 0.0])
                 bad_n = REG.decode("VehicleOdometry", last[-1])
                 bad_n.position = np.float32([0.0, np.nan, 0.0])
-                for m in (cur, old, bad_q, bad_n):
-                    s.put(k, REG.encode("VehicleOdometry", m))
-                s.put(k, b"\x00\x02\x00\x00" + last[-1][4:])
+                puts = [REG.encode("VehicleOdometry", m) for m in (bad_q, bad_n)]
+                puts.append(b"\x00\x02\x00\x00" + last[-1][4:])
+                ours.update(puts)
+                for b in [REG.encode("VehicleOdometry", m) for m in (cur, old)] + puts:
+                    s.put(k, b)
                 injected["n"] += 1
         finally:
             sub.undeclare()
