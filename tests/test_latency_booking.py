@@ -61,3 +61,21 @@ def test_without_latency_the_prediction_ports_book_exactly_nothing():
     res = run_inproc(load_config(), load_scenario("paper-sim"))
     tk = res.record.out["tank"][: res.record.n]
     assert np.all(tk["ahead_J"] == 0.0)
+
+
+def test_what_is_booked_ahead_is_taken_back_so_the_tank_pays_each_period_once():
+    """The early booking must be a shift in time, never a second payment: the
+    running sum of the ahead terms is at every step only the estimate still
+    outstanding (at most the last L + 1 periods' port work), while a booking
+    never taken back would sum to the ports' whole net work (0.36 J here)."""
+    L_s, Ts = 0.008, 1.0 / 250.0
+    cfg = load_config(sets=[f"sensor.latency_s={L_s}", f"controller.state_latency_s={L_s}", "sensor.enabled=false"])
+    res = run_inproc(cfg, load_scenario("paper-sim"))
+    tk = res.record.out["tank"][: res.record.n]
+    ahead = tk["ahead_J"]
+    exact = tk["port_energy_J"] - ahead                    # the measured, L-late booking of each period
+    assert np.count_nonzero(ahead) > 0.9 * ahead.size      # it acted all flight
+    outstanding = np.cumsum(ahead)
+    bound = (round(L_s / Ts) + 1) * np.abs(exact).max()
+    assert np.abs(outstanding).max() <= bound, (np.abs(outstanding).max(), bound)
+    assert abs(exact.sum()) > 20 * bound                   # the test can tell a second payment
