@@ -84,7 +84,14 @@ def test_dashboard_in_headless_chromium_shows_the_live_simulation(tmp_path):
     try:
         with Chromium(window=(1400, 1000), user_data_dir=str(tmp_path / "profile")) as ch:
             ch.open(srv.url + "?vehicle=hexa1")
-            ch.wait_for("window.hexaDash && hexaDash.samples > 200 && hexaDash.draws > 10", timeout=60)
+            try:
+                ch.wait_for("window.hexaDash && hexaDash.samples > 200 && hexaDash.draws > 10", timeout=60)
+            except Exception as e:                  # say what the simulation did, not only the page
+                sim.kill()
+                out, err = sim.communicate(timeout=10)
+                status = ch.evaluate("document.getElementById('status').innerText")
+                raise AssertionError(f"{e}; the simulation exited {sim.returncode}: "
+                                     f"{(err or out)[-2000:]}; page status: {status!r}") from None
             n = ch.evaluate("document.getElementById('plot-force').data[0].x.length")
             assert n > 20
             text = ch.evaluate("document.getElementById('status').innerText")
