@@ -96,8 +96,10 @@ def mtv(A, x):
 
 
 @njit
-def solve_spd(H, g):
-    """Solve H x = g for a small symmetric positive definite H (Cholesky)."""
+def cholesky_solve(H, g, x, min_pivot):
+    """x <- H^-1 g for a small symmetric positive definite H (Cholesky).
+    Returns False, x untouched, when a pivot is <= ``min_pivot`` (H not
+    positive definite enough to solve from); ``-inf`` never refuses."""
     n = H.shape[0]
     L = np.zeros((n, n))
     for i in range(n):
@@ -106,6 +108,8 @@ def solve_spd(H, g):
             for k in range(j):
                 s -= L[i, k] * L[j, k]
             if i == j:
+                if s <= min_pivot:
+                    return False
                 L[i, i] = np.sqrt(max(s, 1e-300))
             else:
                 L[i, j] = s / L[j, j]
@@ -115,12 +119,19 @@ def solve_spd(H, g):
         for k in range(i):
             s -= L[i, k] * y[k]
         y[i] = s / L[i, i]
-    x = np.zeros(n)
     for i in range(n - 1, -1, -1):
         s = y[i]
         for k in range(i + 1, n):
             s -= L[k, i] * x[k]
         x[i] = s / L[i, i]
+    return True
+
+
+@njit
+def solve_spd(H, g):
+    """Solve H x = g for a small symmetric positive definite H (Cholesky)."""
+    x = np.zeros(H.shape[0])
+    cholesky_solve(H, g, x, -np.inf)
     return x
 
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from .._jit import njit
 from ..airframe import allocate_into, rotor_lag, thrust_to_command
-from ..geometry import cross, mm, mtv, mv, quat_to_rot, se3_log, so3_exp
+from ..geometry import cholesky_solve, cross, mm, mtv, mv, quat_to_rot, se3_log, so3_exp
 from . import records as rc
 from .observer import momentum_drift, observer_energy, observer_port_input, observer_step
 from .spring import spring_energy, spring_wrench
@@ -173,35 +173,14 @@ def _scale_id_solve(cs, M, R, ridge, lim_t, sag, median_prior, drag):
         A[q, 12] = cs.id_stmlv[k]
         A[q, q] = cs.id_svv[k] + 1e-6 * n if drag else cs.id_svv[k] + 1e12
         b[q] = cs.id_svy[k]
-    # Cholesky (A is symmetric positive definite: n I and the ridge)
-    L = np.zeros((N, N))
-    for i in range(N):
-        for j in range(i + 1):
-            acc = A[i, j]
-            for k in range(j):
-                acc -= L[i, k] * L[j, k]
-            if i == j:
-                if acc <= 1e-12:
-                    # nothing to solve from: the scales stay on the thrust curve
-                    for m in range(6):
-                        cs.id_scale0[m] = 1.0
-                    cs.id_done = 1.0
-                    return
-                L[i, i] = np.sqrt(acc)
-            else:
-                L[i, j] = acc / L[j, j]
-    z = np.empty(N)
-    for i in range(N):
-        acc = b[i]
-        for k in range(i):
-            acc -= L[i, k] * z[k]
-        z[i] = acc / L[i, i]
+    # A is symmetric positive definite (n I and the ridge) unless nothing was seen
     th = np.empty(N)
-    for i in range(N - 1, -1, -1):
-        acc = z[i]
-        for k in range(i + 1, N):
-            acc -= L[k, i] * th[k]
-        th[i] = acc / L[i, i]
+    if not cholesky_solve(A, b, th, 1e-12):
+        # nothing to solve from: the scales stay on the thrust curve
+        for m in range(6):
+            cs.id_scale0[m] = 1.0
+        cs.id_done = 1.0
+        return
     # The common level: the scales' mean is a mass error to the data, so
     # the ridge kept it at zero; a prior places it instead -- most rotors
     # are as the thrust curve says, so the median rotor is set nominal (one
