@@ -633,7 +633,8 @@ class OffboardApp:
         except asyncio.TimeoutError:
             pass
         arr, self._window = self._window, None
-        got = 1e6 / float(np.median(np.diff(arr))) if len(arr) > 5 and np.median(np.diff(arr)) > 0 else 0.0
+        dt_us = float(np.median(np.diff(arr))) if len(arr) > 5 else 0.0
+        got = 1e6 / dt_us if dt_us > 0 else 0.0
         check = getattr(self.link, "preflight_problem", None)     # a zenoh link: PX4's message versions
         problem = (await check()) if check is not None else ""
         if problem:
