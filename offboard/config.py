@@ -40,6 +40,10 @@ def non_negative(v):
     return None if v >= 0 else "must be >= 0"
 
 
+def fraction_0_1(v):
+    return None if 0 < v <= 1 else "must be in (0, 1]"
+
+
 def all_positive(v):
     return None if all(x > 0 for x in v) else "every entry must be > 0"
 
@@ -166,7 +170,8 @@ class ControllerConfig:
     thrust_scale_identification_ridge_N2: float = _f(1.0, "N^2", "at the end of the free phases (tare = true) each rotor's thrust scale and a constant model-error wrench are solved by least squares from the learning window (residual = M diag(lambda) (1 - s) + c); this ridge per sample keeps the scales at 1 along directions the flight did not excite (a common scale is a mass error: left to W_l); 0: off", non_negative)
     thrust_scale_common_gain: float = _f(1.0, "1", "after the free-flight identification, the in-contact learning corrects only a common scale (the battery), at this fraction of thrust_scale_time_constant_s's rate; 0: the identified sag model alone", non_negative)
     thrust_scale_identification_drag: bool = _f(False, "", "the free-flight identification also fits a drag force linear in the body velocity (a headwind during the climb and approach): keeps a 6 m/s headwind at 0.29 N RMS instead of 0.40 N, but with every target fault at once costs 0.29-0.38 -> 0.37-0.58 N (the approach's velocity and its excitation go together)")
-    battery_sag_identification: bool = _f(False, "", "the free-flight identification also fits a battery sag linear in the time since start (every scale falls by the same fraction per second), told from a mass error by its growth, and extrapolates it in contact")
+    thrust_scale_identification_common_ridge: float = _f(0.001, "1", "the identification's ridge along the common direction of the scales, as a fraction of the ridge on every other direction: a mass error is a common scale on the rotors' force to the free-flight data (m a = s F), so a common direction held near 1 by the ridge pushed it into a per-rotor pattern that loads in contact (rotors 2, 3, 5, 6: a heavier vehicle overshot); small but > 0 keeps the fit definite when the total thrust never varies; 1: a plain ridge", fraction_0_1)
+    battery_sag_identification: bool = _f(True, "", "the free-flight identification also fits a battery sag linear in the time since start (every scale falls by the same fraction per second), told from a mass error by its growth, and extrapolates it in contact; with the common direction free it is needed: a sag the fit lacks correlates with the approach's thrust pattern (rotors 3/6 read 3 % strong)")
     thrust_scale_median_prior: bool = _f(True, "", "the common level of the identified scales (which free flight cannot tell from a mass error) puts the median rotor on the thrust curve; false: their mean")
     allocation_weights: list = _fl([10.0, 10.0, 10.0, 1.0, 1.0, 3.0], "1", "priority when rotors saturate: tau_x,y,z, f_x,y,z (FRD)", both(length(6), all_positive))
 

@@ -126,16 +126,21 @@ def _scale_id_accumulate(cs, M, W_hat, Wl, vb):
 
 
 @njit
-def _scale_id_solve(cs, M, R, ridge, lim_t, sag, median_prior, drag):
+def _scale_id_solve(cs, M, R, ridge, common_ridge, lim_t, sag, median_prior, drag):
     """Ridge least squares for (c, e, rho, b) over the free phases, then: rotor
     j's scale s_j (1 - rho t) from here on (the allocation then delivers the
     wrench it asked for) and W_l = -c (the rest of the model error).  The
     ridge (per sample, on e only) leaves e = 0 along directions the flight
-    did not excite.  The common direction of e is free in the fit: a mass
-    error enters the free flight exactly like a common scale (m a = s F),
+    did not excite.  The common direction of e is (nearly) free in the fit
+    (its ridge is ``common_ridge`` x the ridge): a mass error enters the
+    rotors' force in free flight exactly like a common scale (m a = s F),
     its inertial share during the climb and approach included, so it is fit
-    there and then handed to W_l by the median prior.  rho (optional) is
-    told from a mass by its growth in time."""
+    there and then handed to W_l by the median prior.  With the common
+    direction ridged like the others, that share went into the pattern of
+    rotors 2, 3, 5, 6 -- the ones the approach (and the push) load -- and a
+    heavier vehicle overshot in contact.  rho (the battery sag) is told from
+    a mass by its growth in time; with the common direction free it must be
+    fit (unfit, its drift correlates with the approach's thrust pattern)."""
     n = cs.id_n
     N = 16
     A = np.zeros((N, N))
@@ -160,6 +165,10 @@ def _scale_id_solve(cs, M, R, ridge, lim_t, sag, median_prior, drag):
             A[6 + j, i] = A[i, 6 + j]
             A[6 + i, 6 + j] = MtM[i, j] * cs.id_sll[i, j]
         A[6 + i, 6 + i] += ridge * n
+        for j in range(6):
+            # the ridge along the common direction u = 1/sqrt(6) is ridge x
+            # common_ridge: ridge (I - (1 - common_ridge) u u^T)
+            A[6 + i, 6 + j] -= (1.0 - common_ridge) * ridge * n / 6.0
     A[12, 12] = cs.id_sttmm if sag else cs.id_sttmm + 1e12
     b[12] = cs.id_stmly
     for k in range(3):
@@ -523,7 +532,7 @@ def controller_step(cs, meas, ref, sp, model, out):
     elif (sp.learn_tc_s > 0.0 and sp.scale_id_ridge_N2 > 0.0 and cs.id_done < 0.5 and ref.tare < 0.5
           and cs.id_n > 0.0 and cs.id_n * Ts >= 3.0 * sp.learn_tc_s):
         # the free phases are over: solve the rotors' scales once
-        _scale_id_solve(cs, M, R, sp.scale_id_ridge_N2, sp.learn_max_Nm, sp.sag_id > 0.5, sp.median_prior > 0.5,
+        _scale_id_solve(cs, M, R, sp.scale_id_ridge_N2, sp.scale_id_common_ridge, sp.learn_max_Nm, sp.sag_id > 0.5, sp.median_prior > 0.5,
                         sp.drag_id > 0.5)
 
     # -- command frame: a move is paid by the tank (or held) ----------------
@@ -903,6 +912,7 @@ class Controller:
         sp["scale_id_ridge_N2"] = c.thrust_scale_identification_ridge_N2
         sp["scale_common_gain"] = c.thrust_scale_common_gain
         sp["sag_id"] = 1.0 if c.battery_sag_identification else 0.0
+        sp["scale_id_common_ridge"] = c.thrust_scale_identification_common_ridge
         sp["median_prior"] = 1.0 if c.thrust_scale_median_prior else 0.0
         sp["drag_id"] = 1.0 if c.thrust_scale_identification_drag else 0.0
         self.state = rc.new(rc.STATE)

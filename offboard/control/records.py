@@ -100,6 +100,7 @@ PARAMETERS = np.dtype([
     ("median_prior", FLAG),           # 1: the identified scales' common level puts the median rotor on the thrust curve
     ("drag_id", FLAG),                # 1: the identification fits a drag term linear in the body velocity
     ("sag_id", FLAG),                 # 1: the identification includes a battery sag linear in time
+    ("scale_id_common_ridge", F8),    # 1, the identification's ridge on the scales' common direction / the ridge
     ("scale_tc_s", F8),               # s, time constant of the in-contact rotor thrust-scale learning (0: off)
 ], align=True)
 
