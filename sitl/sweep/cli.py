@@ -38,10 +38,26 @@ def add_arguments(p) -> None:
 
 
 def save_failures(res: SweepResult, out_dir, max_saved: int) -> dict:
+    """Every failing run (up to max_saved) as a scenario file, and an index
+    of them (``failures.md``) with each one's computed reason: what failed,
+    and for a tracking miss whether the push was feasible by statics."""
+    from pathlib import Path
+    from sitl.sweep.verdict import failed_checks
     saved = {}
+    rows = []
     for c, v in zip(res.cases, res.verdicts):
         if not v["ok"] and len(saved) < max_saved:
             saved[c.id] = save_case(c, v, out_dir, res.spec)
+            why = failed_checks(v) if "error" not in v else [v["error"]]
+            rows.append(f"| `{saved[c.id].name}` | {'; '.join(why)} |")
+    if rows:
+        head = [f"# Failing runs of `hexa sweep {res.spec.source}` (seed {res.spec.seed})", "",
+                "Written by the sweep; each file reproduces alone (`hexa sim --transport inproc --scenario FILE`).",
+                "\"infeasible by statics\": at the commanded attitude and peak force no rotor solution within the",
+                "true rotors' limits exists (true mass, CoM, thrust factors, sag at the flight's end, steady wind):",
+                "outside the envelope of a push at the operator's attitude, whatever the controller.", "",
+                "| file | why |", "|---|---|"]
+        (Path(out_dir) / "failures.md").write_text("\n".join(head + rows) + "\n")
     return saved
 
 

@@ -74,7 +74,30 @@ def format_table(res) -> str:
                      f"{str(s['contact_lost']) + '/' + str(s['contact_regained']):>15}"
                      f"{num(s['median_abs_final_force_error_N'], '{:.3f}'):>15}"
                      f"{num(s['p90_abs_final_force_error_N'], '{:.2f}'):>8}")
+    lines += tracking_lines(res)
     return "\n".join(lines)
+
+
+def tracking_lines(res) -> list[str]:
+    """With a tracking bound in the spec: how many runs meet it, the runs
+    whose push is feasible by statics (true vehicle, rotor limits) apart from
+    those no controller could fly at the commanded attitude."""
+    bound = res.spec.max_tracking_rms_N
+    if bound is None:
+        return []
+    out = [""]
+    for g in res.spec.groups:
+        vs = [v for c, v in zip(res.cases, res.verdicts) if c.group == g and "error" not in v]
+        ok = [bool(v.get("tracks")) for v in vs]
+        rms = [v["tracking_rms_error_N"] for v in vs if v.get("tracking_rms_error_N") is not None]
+        fe = [v for v in vs if v.get("feasible")]
+        inf = [v for v in vs if v.get("feasible") is False]
+        med = f", median {np.median(rms):.3f} N, worst {max(rms):.3f} N" if rms else ""
+        out.append(f"{g}: tracking RMS <= {bound:g} N: {sum(ok)}/{len(vs)}{med}")
+        out.append(f"  feasible by statics: {sum(bool(v.get('tracks')) for v in fe)}/{len(fe)} <= {bound:g} N"
+                   f"   infeasible (a rotor outside its limits at the commanded attitude and force): {len(inf)}"
+                   f" ({sum(bool(v.get('tracks')) for v in inf)} of them <= {bound:g} N anyway)")
+    return out
 
 
 def _axis_values(res, name):

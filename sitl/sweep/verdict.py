@@ -46,6 +46,7 @@ from flight_logs.summary import contact_events, energy_excess, max_generation
 from offboard.airframe import allocation_matrix
 from offboard.control.records import all_finite, wrench6
 from sitl.inproc import SimResult
+from sitl.sweep.statics import contact_statics, statics_reason
 
 BOX_M = 2.0               # m, half-size of the box around the contact point
 GROUND_CLEARANCE_M = 0.2  # m, CoM above the ground plane (feet are 0.12 m below it)
@@ -141,8 +142,12 @@ def judge(res: SimResult) -> dict:
            if p.get("force_rms_error_N") is not None]
     f_cmd = np.where(ref["tracking"] > 0.5, ref["force_cmd_N"], 0.0)
     err = contact["normal_force_N"][fin] - f_cmd[fin]
+    statics = contact_statics(cfg, sc)
     return {
         "ok": bool(passive and stable and tank_ok),
+        # the push physically possible at the commanded attitude (true vehicle, rotor limits)?
+        "feasible": statics["feasible"],
+        "statics": statics,
         "passive": passive,
         "stable": stable,
         "tank_ok": tank_ok,
@@ -190,4 +195,6 @@ def failed_checks(v: dict) -> list[str]:
     if v.get("tracks") is False:
         rms = v.get("tracking_rms_error_N")
         out.append("tracking RMS error " + ("n/a" if rms is None else f"{rms:.3g} N") + " above the spec's bound")
+        if v.get("statics"):
+            out.append(statics_reason(v["statics"]))
     return out

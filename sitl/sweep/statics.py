@@ -1,0 +1,90 @@
+"""Is a run's push physically possible?  The statics of the TRUE vehicle
+(mass, CoM, rotor thrust factors, battery sag, steady wind: the scenario's
+[plant]) holding the commanded attitude still against the wall with the
+largest commanded normal force, with the actual rotor limits.
+
+The allocation matrix is square, so the rotor thrusts that hold a given
+attitude and push are unique, whatever the controller does: if one of them
+lies outside [rotor_min, rotor_max x factor x sag], no controller can push
+that force at that attitude.  Such a run is outside the envelope of the
+operator's attitude, and a sweep reports it apart (``hexa sweep``'s
+"feasible" line).  Not counted: wall friction (the controller does not
+command it), gusts, accelerations.  Harness-side: it reads the plant's
+truth, which the flight stack never sees."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from offboard.airframe import allocation_matrix
+from offboard.flight import true_vehicle
+from offboard.geometry import euler_to_rot
+
+#: N, slack on the rotor limits (a thrust this close to a limit counts as inside)
+LIMIT_EPS_N = 1e-6
+
+
+def peak_force_N(ph) -> float:
+    """The largest normal force a tracking phase commands (N)."""
+    f = [float(ph.force_N) + abs(float(ph.force_amp_N))]
+    f += [float(v) for _, v in (ph.force_steps_N or [])]
+    return max(f)
+
+
+def contact_statics(cfg, sc) -> dict:
+    """For the scenario's tracking phases: the true rotor thrusts (N) that
+    hold the commanded attitude still with the phase's peak force on the
+    contact wall, and whether every one is within the true rotor's limits.
+    ``feasible`` is None when nothing is tracked."""
+    v = true_vehicle(cfg, sc)
+    M = allocation_matrix(math.radians(v.tilt_deg), v.arm_length_m, v.drag_ratio_m, np.asarray(v.spin, float))
+    k = np.asarray(v.rotor_thrust_factors, float).copy()
+    if v.weak_rotor:
+        k[v.weak_rotor - 1] *= v.weak_rotor_factor
+    sag = max(0.0, 1.0 - v.battery_sag_per_min / 60.0 * float(sc.duration_s))   # the flight's weakest moment
+    lam_hi = v.rotor_max_thrust_N * k * sag
+    lam_lo = float(v.rotor_min_thrust_N)
+    com = np.asarray(v.com_offset_m, float)
+    r_tip = np.asarray(v.tool_offset_m, float)
+    wind = np.asarray(v.wind_m_s, float)
+    f_drag_ned = v.drag_coefficient_N_s2_m2 * np.linalg.norm(wind) * wind      # at rest in steady wind, at O
+    worst = None
+    for ph in sc.phases:
+        if not ph.tracking:
+            continue
+        F = peak_force_N(ph)
+        R = euler_to_rot(*np.radians(ph.command_rpy_deg))
+        d = np.asarray(ph.direction, float)
+        d_b = R.T @ (d / np.linalg.norm(d))
+        f_g = R.T @ np.array([0.0, 0.0, v.mass_kg * v.gravity_m_s2])
+        f_c = -F * d_b                                   # the wall on the vehicle, at the tool tip
+        f_d = R.T @ f_drag_ned
+        tau = np.cross(com, f_g) + np.cross(r_tip, f_c)
+        lam = np.linalg.solve(M, -np.r_[tau, f_g + f_c + f_d])
+        below = lam_lo - lam
+        above = lam - lam_hi
+        viol = np.maximum(below, above)
+        j = int(np.argmax(viol))
+        row = {"phase": ph.name, "force_N": F, "thrust_N": [float(x) for x in lam],
+               "feasible": bool(np.all(viol <= LIMIT_EPS_N)), "worst_rotor": j + 1,
+               "worst_thrust_N": float(lam[j]), "worst_limit_N": float(lam_lo if below[j] >= above[j] else lam_hi[j])}
+        if worst is None or (worst["feasible"] and not row["feasible"]) or \
+                (worst["feasible"] == row["feasible"] and viol[j] > worst["_viol"]):
+            worst = dict(row, _viol=float(viol[j]))
+    if worst is None:
+        return {"feasible": None}
+    worst.pop("_viol")
+    return worst
+
+
+def statics_reason(st: dict) -> str:
+    """One line: why a run is outside (or inside) the statics' envelope."""
+    if st.get("feasible") is None:
+        return "no tracking phase"
+    at = f"holding the commanded attitude against the wall at {st['force_N']:.3g} N ({st['phase']})"
+    if st["feasible"]:
+        return f"feasible by statics: {at} every rotor within its limits (lowest margin rotor {st['worst_rotor']} at {st['worst_thrust_N']:.2f} N)"
+    side = "at least" if st["worst_thrust_N"] < st["worst_limit_N"] else "at most"
+    return (f"infeasible by statics (true mass, CoM, rotor factors, sag, wind): {at} rotor {st['worst_rotor']} "
+            f"would need {st['worst_thrust_N']:+.2f} N, it can give {side} {st['worst_limit_N']:.2f} N")
