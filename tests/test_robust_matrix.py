@@ -68,3 +68,47 @@ def test_the_lighter_vehicle_pushing_8_N_holds_the_unloaded_rotor_at_zero_and_fa
     assert _static_rotor_thrusts(1.36, np.array([0.0, 0.02, 0.0]), 8.0)[1] < 0.0     # rotor 2
     assert np.median(lam[:, 1]) < 0.05
     assert np.mean(r.truth["contact"]["normal_force_N"][:n][late]) < 7.8
+
+
+HEAVY_SAG = ("scenario.plant.mass_kg=1.84", "scenario.plant.battery_sag_per_min=0.1875")
+
+
+def _heavy_flight(config=()):
+    res = run_inproc(load_config(sets=list(config)), load_scenario("paper-experiment", list(HEAVY_SAG)))
+    r, n = res.record, res.record.n
+    t = r.t[:n]
+    s = r.out["rotors"]["thrust_scale"][np.searchsorted(t, 12.5)]      # right after the free-flight solve
+    late = t > 28.0                                                      # the 8 N step, settled
+    f_err = float(np.mean(r.truth["contact"]["normal_force_N"][:n][late] - r.ref["force_cmd_N"][:n][late]))
+    return s / np.median(s), f_err
+
+
+def test_a_heavier_vehicle_s_mass_error_is_not_read_as_a_rotor_pattern_and_its_push_does_not_overshoot():
+    """Mass +15 %, rotors as the curve says: to free flight a mass error is
+    a common scale on the rotors' force.  With that direction ridged like
+    the others the fit put it into rotors 2/5 (0.93) -- the rotors the push
+    unloads -- and the wall got 8.3 N for 8.  Judged from the wall's true
+    force; the identified pattern against the plant's (all rotors equal)."""
+    rel, f_err = _heavy_flight()
+    assert np.all(np.abs(rel - 1.0) <= 0.015), rel                  # measured within 0.2 %
+    assert abs(f_err) <= 0.2, f_err
+    ridged, f_ridged = _heavy_flight(("controller.thrust_scale_identification_common_ridge=1",))
+    # the old fit: rotors 1/4 at 1.06 x the median (2, 3, 5, 6 read weak), +0.26 N
+    assert np.ptp(ridged) > 0.04 and f_ridged > 0.2, (ridged, f_ridged)
+
+
+def test_the_sweep_labels_every_push_the_true_vehicle_cannot_hold_level_as_infeasible():
+    """The statics the sweep computes per run (true mass, CoM, thrust
+    factors, sag, rotor limits) agree with the allocation solved here, and
+    on the fault matrix they label the lighter half infeasible (a rotor
+    would need negative thrust) and the heavier half feasible."""
+    from offboard.mission import effective_config
+    from sitl.sweep.statics import contact_statics
+    cfg = load_config()
+    sc = load_scenario("paper-experiment", ["scenario.plant.mass_kg=1.36", "scenario.plant.com_offset_m=[0.0, 0.02, 0.0]"])
+    st = contact_statics(effective_config(cfg, sc), sc)
+    assert np.allclose(st["thrust_N"], _static_rotor_thrusts(1.36, np.array([0.0, 0.02, 0.0]), 8.0), atol=1e-9)
+    assert st["feasible"] is False and st["worst_rotor"] == 2 and st["worst_thrust_N"] < 0.0
+    for c in make_cases(load_spec("fault-matrix")):
+        st = contact_statics(effective_config(cfg, c.scenario), c.scenario)
+        assert st["feasible"] is (c.values["mass_error"] > 0), (c.id, st)
