@@ -92,15 +92,16 @@ D_SIZE = 8
 
 
 @njit
-def _deriv(t, p, v, R, w, Wr, q, J, J_inv, r_tip, feet, walls, ground, d, truth, write_truth, h):
+def _deriv(t, p, v, R, w, Wr, q, J, J_inv, r_tip, feet, walls, ground, d, truth, write_truth, h, fsum):
     """Accelerations and environment power for one state (writes d).
-    Wr: the rotor wrench about O (6), then the rotor faults' share of it (6)."""
+    Wr: the rotor wrench about O (6), then the rotor faults' share of it (6);
+    fsum: scratch (3) for one point's contact force (allocated by the caller:
+    this runs 17 times a control period)."""
     m = q[Q_MASS]
     fbx, fby, fbz = Wr[3], Wr[4], Wr[5]
     tx_, ty_, tz_ = Wr[0], Wr[1], Wr[2]
     wx, wy, wz = w[0], w[1], w[2]
     penv = 0.0
-    fsum = np.zeros(3)
     # contact points: the tool tip against the walls, then the feet on the ground
     n_pts = 1 + feet.shape[0]
     fn_tot = 0.0
@@ -297,6 +298,7 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
     dd = np.empty((4, D_SIZE))
     thd = np.empty((4, 3))
     th = np.empty(3)
+    fsum = np.empty(3)
     for _ in range(n):
         t = ps[X_T]
         # the thrust a command gives: this rotor's factor, times the battery
@@ -332,7 +334,7 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
                 rot_times_exp(R0, ths[st], Rs)
                 ts = t + f
             _deriv(ts, ps_[st], vs[st], Rs, ws[st], Wr, q, J, J_inv, r_tip, feet, walls, ground,
-                   dd[st], truth, st == 0, h)
+                   dd[st], truth, st == 0, h, fsum)
             _dexpinv_into(ths[st], ws[st], thd[st])
         s6 = h / 6.0
         for i in range(3):
@@ -359,7 +361,7 @@ def plant_advance(ps, lam_cmd, n, h, q, J, J_inv, M, r_tip, feet, walls, truth):
         dlam[i] = lam_now[i] - lam_now[i] / max(q[Q_KROT + i] * kb, 0.05)
     _rotor_wrench(M, lam_now, dlam, Wr, q[Q_ROT_FAULT] > 0.5)
     _deriv(ps[X_T], ps[X_P:X_P + 3], ps[X_V:X_V + 3], Rs, ps[X_W:X_W + 3], Wr, q, J, J_inv,
-           r_tip, feet, walls, ground, dd[0], truth, True, h)
+           r_tip, feet, walls, ground, dd[0], truth, True, h, fsum)
 
 
 @njit
