@@ -9,6 +9,7 @@ that names the offending key.  The field name carries the unit suffix
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import math
@@ -346,24 +347,37 @@ def _hints(cls) -> dict:
     return typing.get_type_hints(cls)
 
 
+@functools.lru_cache(maxsize=None)
+def _plan(cls) -> tuple:
+    """Per field of a config dataclass, what :func:`build` needs: (name, the
+    field, its resolved type if a nested dataclass else None, its check);
+    and the set of the names.
+    Resolving hints and reading metadata once per class (a sweep builds a
+    config per run)."""
+    out = []
+    for f in dataclasses.fields(cls):
+        ftype = f.type if not isinstance(f.type, str) else _hints(cls)[f.name]
+        out.append((f.name, f, ftype if _is_dc(ftype) else None, f.metadata.get("check")))
+    return tuple(out), frozenset(p[0] for p in out)
+
+
 def build(cls, data: dict | None, prefix: str = ""):
     """Build dataclass ``cls`` from a mapping, rejecting unknown keys."""
-    data = dict(data or {})
+    data = data or {}
     kwargs = {}
-    names = {f.name: f for f in dataclasses.fields(cls)}
+    plan, names = _plan(cls)
     for key in data:
         if key not in names:
-            near = [n for n in names if n.split("_")[0] == str(key).split("_")[0]]
+            near = [p[0] for p in plan if p[0].split("_")[0] == str(key).split("_")[0]]
             hint = f" (did you mean {near[0]!r}?)" if near else ""
             raise ConfigError(f"{prefix}{key}: unknown key{hint}")
-    for name, f in names.items():
+    for name, f, sub_cls, chk in plan:
         key = f"{prefix}{name}"
-        ftype = f.type if not isinstance(f.type, str) else _hints(cls)[name]
-        if _is_dc(ftype):
+        if sub_cls is not None:
             sub = data.get(name, {})
             if not isinstance(sub, dict):
                 raise ConfigError(f"{key}: expected a table")
-            kwargs[name] = build(ftype, sub, key + ".")
+            kwargs[name] = build(sub_cls, sub, key + ".")
             continue
         default = f.default if f.default is not dataclasses.MISSING else (
             f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
@@ -373,7 +387,6 @@ def build(cls, data: dict | None, prefix: str = ""):
             if default is None and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
                 raise ConfigError(f"{key}: missing")
             v = default
-        chk = f.metadata.get("check")
         if chk is not None:
             msg = chk(v)
             if msg:
@@ -382,8 +395,31 @@ def build(cls, data: dict | None, prefix: str = ""):
     return cls(**kwargs)
 
 
+_ATOMS = (str, int, float, bool, type(None))
+
+
+def _plain(v):
+    """``dataclasses.asdict``'s conversion of one value, without its deep
+    copy of immutable leaves (the trees here hold numbers, strings, lists and
+    tables; anything else is still deep-copied as asdict does)."""
+    if isinstance(v, _ATOMS):
+        return v
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return {f.name: _plain(getattr(v, f.name)) for f in dataclasses.fields(v)}
+    if isinstance(v, list):
+        return [_plain(x) for x in v]
+    if isinstance(v, tuple) and not hasattr(v, "_fields"):
+        return tuple(_plain(x) for x in v)
+    if isinstance(v, dict):
+        return {_plain(k): _plain(x) for k, x in v.items()}
+    return dataclasses.asdict(v) if dataclasses.is_dataclass(v) else copy.deepcopy(v)
+
+
 def to_dict(obj) -> dict:
-    return dataclasses.asdict(obj)
+    """The dataclass tree as plain tables (equal to ``dataclasses.asdict``)."""
+    if not (dataclasses.is_dataclass(obj) and not isinstance(obj, type)):
+        raise TypeError("to_dict() should be called on dataclass instances")
+    return _plain(obj)
 
 
 def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
