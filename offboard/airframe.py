@@ -8,6 +8,7 @@ alpha_i = (-1)^(i+1) alpha* stay the paper's.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -20,7 +21,15 @@ _FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
 
 
 def allocation_matrix(tilt_rad: float, arm_m: float, drag_m: float, spin) -> np.ndarray:
-    """M of eq. (3), FRD body frame: W_c = (tau, f) = M @ lambda (N, N m)."""
+    """M of eq. (3), FRD body frame: W_c = (tau, f) = M @ lambda (N, N m).
+    A fresh array each call (the caller may write it); the arithmetic is done
+    once per airframe (a sweep run asks for it four times)."""
+    return _allocation_matrix(float(tilt_rad), float(arm_m), float(drag_m),
+                              tuple(float(s) for s in np.asarray(spin, float).reshape(6))).copy()
+
+
+@functools.lru_cache(maxsize=64)
+def _allocation_matrix(tilt_rad: float, arm_m: float, drag_m: float, spin: tuple) -> np.ndarray:
     M = np.zeros((6, 6))
     for i in range(6):
         psi = i * math.pi / 3.0
