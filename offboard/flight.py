@@ -5,7 +5,6 @@ object, so they cannot fly differently.  Pure (no I/O): sinks get rows.
 from __future__ import annotations
 
 import numpy as np
-
 from .control.controller import Controller
 from .control.records import MEASURED, OUTPUTS, REFERENCE
 from .mission import Mission, Scenario
@@ -96,13 +95,19 @@ def _wrench6(w) -> np.ndarray:
     return np.concatenate([w["torque"], w["force"]], axis=1)
 
 
-def _quats_to_rots(q: np.ndarray) -> np.ndarray:
-    """(n, 4) quaternions w, x, y, z (normalised here) -> (n, 3, 3) rotations."""
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    w, x, y, z = q.T
-    return np.stack([np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-                     np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-                     np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1)], -2)
+def _body_twists(q: np.ndarray, w: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(n, 6) body twists (omega, R^T v) from attitude quaternions (w, x, y,
+    z; normalised here), body rates and NED velocities: R^T v written out
+    (the rotation matrices themselves are never needed)."""
+    q = q / np.sqrt(np.sum(q * q, axis=1, keepdims=True))
+    a, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    v0, v1, v2 = v[:, 0], v[:, 1], v[:, 2]
+    T = np.empty((q.shape[0], 6))
+    T[:, :3] = w
+    T[:, 3] = (1 - 2 * (y * y + z * z)) * v0 + 2 * (x * y + a * z) * v1 + 2 * (x * z - a * y) * v2
+    T[:, 4] = 2 * (x * y - a * z) * v0 + (1 - 2 * (x * x + z * z)) * v1 + 2 * (y * z + a * x) * v2
+    T[:, 5] = 2 * (x * z + a * y) * v0 + 2 * (y * z - a * x) * v1 + (1 - 2 * (x * x + y * y)) * v2
+    return T
 
 
 def port_energy_from_truth(rec: FlightRecord, M_plant: np.ndarray, tau_motor_s: float,
@@ -127,8 +132,7 @@ def port_energy_from_truth(rec: FlightRecord, M_plant: np.ndarray, tau_motor_s: 
         return work
     out, st = rec.out[:n], rec.truth[:n]["state"]
     Ts = float(rec.t[1] - rec.t[0])
-    R = _quats_to_rots(st["q"])
-    T = np.concatenate([st["angular_velocity"], np.einsum("nji,nj->ni", R, st["velocity"])], axis=1)
+    T = _body_twists(st["q"], st["angular_velocity"], st["velocity"])
     lam = rec.truth[:n]["rotors"]["thrust_N"]
     c, k = rotor_lag(tau_motor_s, Ts)
     if c > 0.0:
@@ -162,15 +166,16 @@ def tank_budget(rec: FlightRecord, cfg, n: int | None = None) -> np.ndarray:
     return tk.initial_J - tk.min_J + credited
 
 
-def summary_of(rec: FlightRecord, cfg, sc: Scenario, meta: dict, n: int | None = None) -> dict:
+def summary_of(rec: FlightRecord, cfg, sc: Scenario, meta: dict, n: int | None = None, vehicle=None) -> dict:
     """The SPEC summary of a recorded flight: the one routine ``hexa sim``,
-    its linked variants and ``hexa log report`` share."""
+    its linked variants and ``hexa log report`` share.  ``vehicle``: the true
+    vehicle flown, when the caller has it (else the scenario's)."""
     from flight_logs.summary import passivity_tolerance_J, summarize
     from .airframe import allocation_matrix
     v = cfg.vehicle
     series = series_from_record(rec, [p.name for p in sc.phases], n, (v.rotor_min_thrust_N, v.rotor_max_thrust_N))
     if rec.truth is not None:
-        pv = true_vehicle(cfg, sc)
+        pv = true_vehicle(cfg, sc) if vehicle is None else vehicle
         M = allocation_matrix(np.radians(pv.tilt_deg), pv.arm_length_m, pv.drag_ratio_m, np.asarray(pv.spin, float))
         series.port_work = port_energy_from_truth(rec, M, pv.motor_time_constant_s, n)
         series.tank_budget = tank_budget(rec, cfg, n)

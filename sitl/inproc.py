@@ -19,7 +19,7 @@ from offboard.flight import FlightComputer, FlightRecord
 from offboard.mission import Scenario, effective_config
 from sitl.loop import fly_periods
 from sitl.verdict import flight_verdict
-from sitl.world import TruthProbe, make_plant, summary_of, truth_record
+from sitl.world import TruthProbe, make_plant, plant_vehicle, summary_of, truth_record
 
 
 @dataclass
@@ -81,7 +81,8 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
     cfg = effective_config(cfg, sc)
     fc = FlightComputer(cfg, sc)
     Ts = fc.Ts
-    plant = make_plant(cfg, sc, true_vehicle)
+    vehicle = true_vehicle if true_vehicle is not None else plant_vehicle(cfg, sc)
+    plant = make_plant(cfg, sc, vehicle)
     sensor = FusedStateSensor(cfg.sensor, fc.controller.rate_hz, cfg.sim.seed if seed is None else seed)
     probe = TruthProbe(plant, fc, sc, cfg.vehicle.mass_kg)
     n = int(round(sc.duration_s / Ts))
@@ -133,6 +134,6 @@ def run_inproc(cfg: Config, sc: Scenario, *, true_vehicle=None, sinks=(), seed: 
     meta = {"scenario": sc.name, "transport": "inproc", "lockstep": not realtime,
             "sim_time_s": n * Ts, "wall_time_s": wall, "real_time_factor": n * Ts / wall if wall > 0 else None,
             "control_rate_hz": fc.controller.rate_hz, "tank_topology": cfg.tank.topology, "setup_wall_s": setup}
-    summary = summary_of(rec, cfg, sc, meta)
+    summary = summary_of(rec, cfg, sc, meta, vehicle=vehicle)
     summary.update(flight_verdict(cfg, sc, rec, n))
     return SimResult(summary, rec, cfg, sc)
