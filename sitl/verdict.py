@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from offboard.control.records import MEASURED
+from offboard.control.records import MEASURED, all_finite
 from offboard.safety import LossOfControl
 
 COMPLETED, ABORTED, LOST_CONTROL, LINK_FAILSAFE = "completed", "aborted", "lost_control", "link_failsafe"
@@ -35,13 +35,17 @@ def truth_loss_of_control(cfg, sc, t: np.ndarray, truth: np.ndarray) -> tuple[in
         return -1, ""
     st = truth["state"]
     pos, vel, q = st["position"], st["velocity"], st["q"]
-    bad = ~np.all(np.isfinite(pos), axis=1) | ~np.all(np.isfinite(vel), axis=1) | ~np.all(np.isfinite(q), axis=1)
     impact = (pos[:, 2] > -GROUND_ZONE_M) & (vel[:, 2] > IMPACT_SPEED_M_S)
     # the same envelope and box as the app's detector, on the true state
     det = LossOfControl(cfg.safety, sc, float(t[1] - t[0]) if t.size > 1 else 1.0)
     x = np.zeros(truth.shape[0], MEASURED)
-    x["position"], x["q"], x["velocity"] = np.nan_to_num(pos), np.nan_to_num(q), np.nan_to_num(vel)
-    x["q"][:, 0] = np.where(bad, 1.0, x["q"][:, 0])
+    if all_finite(truth):             # the usual flight: one pass tells
+        bad = np.zeros(truth.shape[0], bool)
+        x["position"], x["q"], x["velocity"] = pos, q, vel
+    else:
+        bad = ~np.all(np.isfinite(pos), axis=1) | ~np.all(np.isfinite(vel), axis=1) | ~np.all(np.isfinite(q), axis=1)
+        x["position"], x["q"], x["velocity"] = np.nan_to_num(pos), np.nan_to_num(q), np.nan_to_num(vel)
+        x["q"][:, 0] = np.where(bad, 1.0, x["q"][:, 0])
     k_det, why_det = det.first(x, np.zeros(truth.shape[0]))
     k_imp = int(np.argmax(impact)) if np.any(impact) else -1
     k_bad = int(np.argmax(bad)) if np.any(bad) else -1

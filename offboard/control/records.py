@@ -19,6 +19,8 @@ double by default (the summary or a bit-exact replay needs it), as float
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 #: a float64 logged as double (the default)
@@ -246,9 +248,23 @@ def wrench6(w) -> np.ndarray:
     return np.concatenate((w["torque"], w["force"]), axis=-1)
 
 
+@functools.lru_cache(maxsize=None)
+def _flat_f8(dt: np.dtype) -> bool:
+    """Is every byte of the dtype a float64 of a (nested) field: no padding,
+    no other type?  Then its arrays can be read as one float64 vector."""
+    def leaves(d):
+        if d.names is None:
+            n = int(np.prod(d.shape)) if d.shape else 1
+            return n if d.base.kind == "f" and d.base.itemsize == 8 else -(1 << 30)
+        return sum(leaves(d.fields[k][0]) for k in d.names)
+    return dt.names is not None and 8 * leaves(dt) == dt.itemsize
+
+
 def all_finite(a) -> bool:
     """Every float of a structured record or array (nested too) is finite."""
     names = a.dtype.names
     if names is None:
         return bool(np.all(np.isfinite(a)))
+    if isinstance(a, np.ndarray) and a.flags.c_contiguous and _flat_f8(a.dtype):
+        return bool(np.isfinite(a.reshape(-1).view(np.float64)).all())   # one pass over the bytes
     return all(all_finite(a[name]) for name in names)
