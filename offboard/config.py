@@ -173,6 +173,8 @@ class ControllerConfig:
     thrust_scale_identification_drag: bool = _f(False, "", "the free-flight identification also fits a drag force linear in the body velocity (a headwind during the climb and approach): keeps a 6 m/s headwind at 0.29 N RMS instead of 0.40 N, but with every target fault at once costs 0.29-0.38 -> 0.37-0.58 N (the approach's velocity and its excitation go together)")
     thrust_scale_identification_common_ridge: float = _f(0.001, "1", "the identification's ridge along the common direction of the scales, as a fraction of the ridge on every other direction: a mass error is a common scale on the rotors' force to the free-flight data (m a = s F), so a common direction held near 1 by the ridge pushed it into a per-rotor pattern that loads in contact (rotors 2, 3, 5, 6: a heavier vehicle overshot); small but > 0 keeps the fit definite when the total thrust never varies; 1: a plain ridge", fraction_0_1)
     battery_sag_identification: bool = _f(True, "", "the free-flight identification also fits a battery sag linear in the time since start (every scale falls by the same fraction per second), told from a mass error by its growth, and extrapolates it in contact; with the common direction free it is needed: a sag the fit lacks correlates with the approach's thrust pattern (rotors 3/6 read 3 % strong)")
+    thrust_scale_common_from_yaw: bool = _f(False, "", "the identified scales' common level (a mass error to the force data) is read from the yaw torques when the free phases turned the vehicle (the tare manoeuvre's yaw, mission.tare_excitation_amplitude_deg): a yaw of the body moves rotors 1/3/5 against 2/4/6 and the yaw residual is the scales' mean error times that torque, which a mass error does not enter (the inertia is the reference); without enough yaw the median prior below holds")
+    thrust_scale_yaw_excitation_min_Nm: float = _f(0.3, "N m", "the least RMS variation of the rotors' yaw torque over the learning window for reading the common level from it (the tare manoeuvre's 15 deg at 2 Hz gives ~0.5; the climb and approach alone ~0.01)", positive)
     thrust_scale_median_prior: bool = _f(True, "", "the common level of the identified scales (which free flight cannot tell from a mass error) puts the median rotor on the thrust curve; false: their mean")
     allocation_weights: list = _fl([10.0, 10.0, 10.0, 1.0, 1.0, 3.0], "1", "priority when rotors saturate: tau_x,y,z, f_x,y,z (FRD)", both(length(6), all_positive))
 
@@ -290,6 +292,15 @@ class Px4ZenohConfig:
 
 
 @dataclass(frozen=True)
+class MissionConfig:
+    tare_excitation: bool = _f(False, "", "fly the tare manoeuvre in the phases that ask for it (scenario phase key excite = true): after the phase's ramp the command frame C moves sinusoidally along each axis with a non-zero amplitude in turn, so the free-flight identification sees the rotors' thrusts vary as a push will vary them (without it the climb and approach move them by 0.1-0.9 N, the 8 N push by ~3 N); a command-frame move, booked by the tank like every other; false: the phase holds still")
+    tare_excitation_amplitude_m: list = _fl([0.04, 0.04, 0.0], "m", "amplitude of the command frame's sinusoidal displacement along NED x, y, z (each axis with a non-zero one flies in turn)", both(length(3), all_non_negative))
+    tare_excitation_amplitude_deg: list = _fl([0.0, 0.0, 0.0], "deg", "amplitude of the command frame's sinusoidal rotation about its own roll, pitch, yaw axes (C is at the tool: the body turns about the tool tip; each axis with a non-zero one flies in turn, after the displacements)", both(length(3), all_non_negative))
+    tare_excitation_frequency_hz: float = _f(2.0, "Hz", "frequency of the sinusoid (the vehicle follows C through the spring K_t and damper K_d: at 2 Hz about half of it, ~2 N of rotor force per cm; the observer's 1/K_o lag shrinks what the identification reads by 1/(1 + (2 pi f / K_o)^2), 12 % at 2 Hz)", lambda v: None if 0.1 <= v <= 3.0 else "must be in [0.1, 3] Hz")
+    tare_excitation_cycles: float = _f(2.0, "1", "whole periods flown along each axis (duration: cycles / frequency per axis)", lambda v: None if v >= 1 and float(v).is_integer() else "must be a whole number >= 1 (C returns to rest)")
+
+
+@dataclass(frozen=True)
 class Config:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
@@ -301,6 +312,7 @@ class Config:
     log: LogConfig = field(default_factory=LogConfig)
     telemetry: TelemetryConfig = field(default_factory=TelemetryConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    mission: MissionConfig = field(default_factory=MissionConfig)
     px4_zenoh: Px4ZenohConfig = field(default_factory=Px4ZenohConfig)
 
 

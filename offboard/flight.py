@@ -188,7 +188,7 @@ class FlightComputer:
     def __init__(self, cfg, scenario: Scenario, rate_hz: float | None = None):
         self.cfg = cfg
         self.scenario = scenario
-        self.mission = Mission(scenario)
+        self.mission = Mission(scenario, cfg.mission, cfg.vehicle.tool_offset_m)
         self.controller = Controller(cfg, rate_hz, rotors_spinning=not scenario.initial.on_ground)
         self.Ts = self.controller.Ts
         self.phase = 0

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import (ConfigError, PlantConfig, _f, _fl, apply_set, build, config_from_dict, deep_merge, length,
+from .config import (ConfigError, MissionConfig, PlantConfig, VehicleConfig, _f, _fl, apply_set, build, config_from_dict, deep_merge, length,
                      load_config, non_negative, positive, read_toml, to_dict, validate_plant)
 from .control.records import REFERENCE, new as new_record
 from .geometry import euler_to_rot
@@ -54,6 +54,7 @@ class Phase:
     force_steps_N: list = _fl([], "N", "piecewise-constant force: [[t_rel_s, force_N], ...] (overrides force_N)")
     direction: list = _fl([1.0, 0.0, 0.0], "1", "pushing direction into the surface, NED", unit3)
     tare: bool = _f(False, "", "the tool touches nothing in this phase: the controller learns the model error (mass, CoM, rotors, steady wind) and zeroes the force estimate's bias while at rest")
+    excite: bool = _f(False, "", "fly the tare manoeuvre (config mission.tare_excitation_*) at the end of this phase's ramp: the command frame oscillates about its position so the rotors' thrusts vary for the identification; needs tare = true and room before the next phase")
 
 
 @dataclass(frozen=True)
@@ -179,11 +180,15 @@ class Mission:
     """Scenario + time -> REFERENCE record for the controller (called once per
     control period: per-phase constants are precomputed)."""
 
-    def __init__(self, sc: Scenario):
+    def __init__(self, sc: Scenario, mcfg: MissionConfig | None = None, tool_offset_m=None):
         self.sc = sc
         self.phases = sc.phases
         self.t0 = [p.t0_s for p in sc.phases]
         self.pos = [np.asarray(p.command_position_m, float) for p in sc.phases]
+        self.excitation = excitation_windows(sc, mcfg if mcfg is not None else MissionConfig())
+        # the tare manoeuvre turns the body about its centre, not about the
+        # tool (about the tool the centre swings 0.35 m x the angle)
+        self.r_tip = np.asarray(VehicleConfig().tool_offset_m if tool_offset_m is None else tool_offset_m, float)
         self.rot = [euler_to_rot(*np.radians(p.command_rpy_deg)) for p in sc.phases]
         self.dirs = [np.asarray(p.direction, float) / np.linalg.norm(p.direction) for p in sc.phases]
         self.ref = new_record(REFERENCE)
@@ -219,8 +224,60 @@ class Mission:
         else:
             r["command_position"] = self.pos[i]
         r["command_rotation"] = self.rot[i]
+        ex = self.excitation[i]
+        if ex is not None and not (ph.ramp_s > 0 and i > 0 and t - ph.t0_s < ph.ramp_s):
+            d = excitation_offset(ex, t - ph.t0_s)
+            r["command_position"] = self.pos[i] + d[:3]
+            if d[3] or d[4] or d[5]:
+                Rd = euler_to_rot(d[3], d[4], d[5])
+                r["command_rotation"] = self.rot[i] @ Rd
+                r["command_position"] = r["command_position"] + self.rot[i] @ (Rd @ self.r_tip - self.r_tip)
         r["force_cmd_N"] = self.force(i, t) if ph.tracking else 0.0
         r["direction"] = self.dirs[i]
         r["tracking"] = 1.0 if ph.tracking else 0.0
         r["tare"] = 1.0 if ph.tare else 0.0
         return r
+
+
+def excitation_windows(sc: Scenario, mcfg: MissionConfig) -> list:
+    """Per phase, None or the tare manoeuvre it flies: (t_start_rel_s,
+    period_s, cycles, [(axis, amplitude_m), ...]).  Checked here (one line,
+    names the phase): the manoeuvre needs a free tool and must end before
+    the next phase starts."""
+    out = []
+    axes = ([(k, float(a)) for k, a in enumerate(mcfg.tare_excitation_amplitude_m) if a > 0.0]
+            + [(3 + k, math.radians(a)) for k, a in enumerate(mcfg.tare_excitation_amplitude_deg) if a > 0.0])
+    for i, ph in enumerate(sc.phases):
+        if not (ph.excite and mcfg.tare_excitation and axes):
+            out.append(None)
+            continue
+        if not ph.tare:
+            raise ConfigError(f"scenario.phases[{i}].excite: the tare manoeuvre needs a free tool (tare = true)")
+        start = ph.ramp_s if i > 0 else 0.0
+        period = 1.0 / mcfg.tare_excitation_frequency_hz
+        dur = len(axes) * mcfg.tare_excitation_cycles * period
+        end = sc.phases[i + 1].t0_s if i + 1 < len(sc.phases) else sc.duration_s
+        if ph.t0_s + start + dur > end + 1e-9:
+            raise ConfigError(f"scenario.phases[{i}].excite: the tare manoeuvre ({dur:.2f} s from {ph.t0_s + start:.2f} s) "
+                              f"does not end before {end:.2f} s (fewer cycles or axes, a higher frequency, or a longer phase)")
+        out.append((start, period, mcfg.tare_excitation_cycles, axes))
+    return out
+
+
+def excitation_offset(ex, t_rel: float) -> np.ndarray:
+    """The command frame's displacement of tare manoeuvre ``ex`` at ``t_rel``
+    s into its phase, (dx, dy, dz) m NED and (roll, pitch, yaw) rad about
+    C's own axes: each axis in turn, whole sine periods, zero before and
+    after (C starts and ends at rest at the phase's pose)."""
+    start, period, cycles, axes = ex
+    d = np.zeros(6)
+    u = t_rel - start
+    if u < 0.0:
+        return d
+    per_axis = cycles * period
+    j = int(u // per_axis)
+    if j >= len(axes):
+        return d
+    k, a = axes[j]
+    d[k] = a * math.sin(2.0 * math.pi * (u - j * per_axis) / period)
+    return d

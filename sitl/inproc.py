@@ -58,6 +58,13 @@ def fill_references(mis, Ts: float, n: int, ref_rows, phase_rows) -> None:
             ramp_end = a + int(np.count_nonzero(tr < ph.ramp_s))
             if ramp_end < b:
                 starts.append(ramp_end)
+        ex = mis.excitation[i]
+        if ex is not None:                          # the tare manoeuvre moves C every period
+            u = tr - ex[0]
+            moving = np.flatnonzero((u >= 0.0) & (u < len(ex[3]) * ex[2] * ex[1]))
+            starts.extend(int(k) for k in a + moving)
+            if moving.size and a + int(moving[-1]) + 1 < b:
+                starts.append(a + int(moving[-1]) + 1)
         if ph.tracking and ph.force_steps_N:
             for ts, _ in ph.force_steps_N:
                 hit = np.flatnonzero(tr >= ts)

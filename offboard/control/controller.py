@@ -75,7 +75,7 @@ def _put_wrench(rec, W):
 
 
 @njit
-def _scale_id_accumulate(cs, M, W_hat, Wl, vb):
+def _scale_id_accumulate(cs, M, W_hat, Wl, vb, a_z):
     """One free-flight sample of the thrust-scale identification.  What the
     estimate shows besides the learnt W_l is, with rotor j giving
     s_j (1 - rho t) x the thrust curve (t: time since start),
@@ -112,6 +112,21 @@ def _scale_id_accumulate(cs, M, W_hat, Wl, vb):
             cs.id_sll[j, k] += lam[j] * lam[k]
     cs.id_sttmm += t * t * mm2
     cs.id_stmly += t * mly
+    # the common level from the yaw torques: a yaw of the tare manoeuvre
+    # moves rotors 1/3/5 against 2/4/6 and the yaw residual is then
+    # mean(e) x the rotors' yaw torque (every rotor's share has the same
+    # sign: M[2, j] Minv[j, 2] = 1/6) -- seen through the observer's filter
+    # (a = exp(-K_o Ts)), so the regressor is filtered alike.  A mass error
+    # does not enter it (it scales the rotors' force only), which is what
+    # the force data cannot tell apart (m a = s F).
+    cs.id_yaw_x = a_z * cs.id_yaw_x + (1.0 - a_z) * ml[2]
+    x = cs.id_yaw_x
+    cs.id_yaw_n += 1.0
+    cs.id_yaw_sx += x
+    cs.id_yaw_sy += y[2]
+    cs.id_yaw_sxx += x * x
+    cs.id_yaw_sxy += x * y[2]
+    cs.id_yaw_stxx += t * x * x
     # air drag changes with the vehicle's speed through the air (the climb,
     # the approach into a headwind): a term b_k v_k on each force component
     # keeps it out of the scales (not used afterwards: in contact v = 0 and
@@ -126,7 +141,7 @@ def _scale_id_accumulate(cs, M, W_hat, Wl, vb):
 
 
 @njit
-def _scale_id_solve(cs, M, R, ridge, common_ridge, lim_t, sag, median_prior, drag):
+def _scale_id_solve(cs, M, R, ridge, common_ridge, lim_t, sag, median_prior, drag, yaw_common, yaw_min):
     """Ridge least squares for (c, e, rho, b) over the free phases, then: rotor
     j's scale s_j (1 - rho t) from here on (the allocation then delivers the
     wrench it asked for) and W_l = -c (the rest of the model error).  The
@@ -195,7 +210,32 @@ def _scale_id_solve(cs, M, R, ridge, common_ridge, lim_t, sag, median_prior, dra
     # are as the thrust curve says, so the median rotor is set nominal (one
     # weak rotor then shows whole, not shared).  A common shift d of the
     # scales moves d x (M mean lambda) between the scales and W_l.
-    if median_prior:
+    # the common level read from the yaw torques, when the flight turned the
+    # vehicle enough to read it
+    eps = np.nan
+    ny = cs.id_yaw_n
+    if yaw_common and ny > 1.0:
+        vxx = cs.id_yaw_sxx - cs.id_yaw_sx * cs.id_yaw_sx / ny
+        vxy = cs.id_yaw_sxy - cs.id_yaw_sx * cs.id_yaw_sy / ny
+        if vxx > yaw_min * yaw_min * ny:
+            # read at the excitation's time, when the battery had sagged by
+            # rho t: the scales' error at t = 0 is that much less
+            eps = vxy / vxx - th[12] * cs.id_yaw_stxx / cs.id_yaw_sxx
+    cs.id_common_yaw = eps
+    if not np.isnan(eps):
+        e = th[6:12].copy()
+        d = 0.0
+        for j in range(6):
+            d += e[j] / 6.0
+        d -= eps
+        for j in range(6):
+            th[6 + j] = e[j] - d
+        for i in range(6):
+            acc = 0.0
+            for j in range(6):
+                acc += M[i, j] * cs.id_sl[j] / n
+            th[i] += d * acc
+    elif median_prior:
         e = th[6:12].copy()
         es = np.sort(e)
         d = 0.5 * (es[2] + es[3])
@@ -528,12 +568,12 @@ def controller_step(cs, meas, ref, sp, model, out):
                     cs.learnt_force_N[i] *= sp.learn_max_N / nf
             if sp.scale_id_ridge_N2 > 0.0 and cs.id_done < 0.5 and cs.learnt_s >= 2.0 * sp.learn_tc_s:
                 # (after W_l has settled: the lift-off, feet still loaded, is not a model error)
-                _scale_id_accumulate(cs, M, W_hat, Wl, vb)
+                _scale_id_accumulate(cs, M, W_hat, Wl, vb, np.exp(-Ko[2] * Ts))
     elif (sp.learn_tc_s > 0.0 and sp.scale_id_ridge_N2 > 0.0 and cs.id_done < 0.5 and ref.tare < 0.5
           and cs.id_n > 0.0 and cs.id_n * Ts >= 3.0 * sp.learn_tc_s):
         # the free phases are over: solve the rotors' scales once
         _scale_id_solve(cs, M, R, sp.scale_id_ridge_N2, sp.scale_id_common_ridge, sp.learn_max_Nm, sp.sag_id > 0.5, sp.median_prior > 0.5,
-                        sp.drag_id > 0.5)
+                        sp.drag_id > 0.5, sp.yaw_common > 0.5, sp.yaw_min_Nm)
 
     # -- command frame: a move is paid by the tank (or held) ----------------
     pE = p + mv(R, r_tip)
@@ -915,6 +955,8 @@ class Controller:
         sp["scale_id_common_ridge"] = c.thrust_scale_identification_common_ridge
         sp["median_prior"] = 1.0 if c.thrust_scale_median_prior else 0.0
         sp["drag_id"] = 1.0 if c.thrust_scale_identification_drag else 0.0
+        sp["yaw_common"] = 1.0 if c.thrust_scale_common_from_yaw else 0.0
+        sp["yaw_min_Nm"] = c.thrust_scale_yaw_excitation_min_Nm
         self.state = rc.new(rc.STATE)
         self.out = rc.new(rc.OUTPUTS)
         self.tank_enabled = bool(tk.enabled)

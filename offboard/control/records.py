@@ -101,6 +101,8 @@ PARAMETERS = np.dtype([
     ("scale_common_gain", F8),        # 1, gain of the in-contact common-scale correction after the identification (0: off)
     ("median_prior", FLAG),           # 1: the identified scales' common level puts the median rotor on the thrust curve
     ("drag_id", FLAG),                # 1: the identification fits a drag term linear in the body velocity
+    ("yaw_common", FLAG),             # 1: the scales' common level is read from the yaw torques of the tare manoeuvre when it turned the vehicle enough
+    ("yaw_min_Nm", F8),               # N m, the least RMS variation of the rotors' yaw torque for that reading
     ("sag_id", FLAG),                 # 1: the identification includes a battery sag linear in time
     ("scale_id_common_ridge", F8),    # 1, the identification's ridge on the scales' common direction / the ridge
     ("scale_tc_s", F8),               # s, time constant of the in-contact rotor thrust-scale learning (0: off)
@@ -169,6 +171,14 @@ STATE = np.dtype([
     ("id_stmlv", F8, 3),            # sum of t (M lambda)_f,k v_k
     ("id_svv", F8, 3),              # sum of v_k^2
     ("id_svy", F8, 3),              # sum of v_k y_f,k
+    ("id_yaw_x", F8),               # N m, the rotors' yaw torque through the observer's own first-order filter (the common level's regressor)
+    ("id_yaw_n", F8),               # samples of the yaw regression
+    ("id_yaw_sx", F8),              # sum of that filtered yaw torque
+    ("id_yaw_sy", F8),              # sum of the estimate's yaw torque residual y_tau,z
+    ("id_yaw_sxx", F8),             # sum of x^2
+    ("id_yaw_sxy", F8),             # sum of x y
+    ("id_yaw_stxx", F8),            # s, sum of t x^2 (when the yaw excitation happened: the sag by then is not a scale error)
+    ("id_common_yaw", F8),          # 1, the scales' mean error read from the yaw torques (NaN: not enough yaw excitation)
     ("id_scale0", F8, 6),           # 1, identified thrust scale of each rotor at t = 0
     ("id_common", F8),              # 1, common thrust-scale correction learnt in contact (tip moment) after the identification
     ("id_sag_1_s", F8),             # 1/s, identified battery sag: every scale falls by this fraction per second
