@@ -287,6 +287,32 @@ def _predict(cs, model, sp, n_back, p, R, T):
 
 
 @njit
+def _booking_twist(cs, J, m, Ts, n_back, Po, dgo, fo, T, Tb):
+    """The twist the tank port is booked ahead on (``Tb``, filled): the law's
+    predicted twist ``T``, corrected for the external wrench the prediction
+    assumed.  The prediction drives the rigid body with the observer's last
+    estimate (``cs.ext_wrench_prev``), which is the sample's external wrench
+    filtered (time constant 1/K_o): it lags a force ramp and misses, for
+    tens of ms, a wall that vanished or was struck.  For the booking the
+    measured external wrench of the sample's own last period is used instead
+    -- the observer's input before its filter, from the same signals
+    (momentum change minus the modelled wrenches, eq. 23) -- carried over
+    the ``n_back`` predicted periods as a constant momentum rate (first
+    order in the difference).  The law itself keeps the filtered estimate
+    (it needs no noisy input); the booking only moves the tank's debit
+    earlier in time, so any estimate of the twist is inside the argument."""
+    Ji = _inv3(J)
+    h = n_back * Ts
+    dW = np.empty(6)
+    for i in range(6):
+        f_mean = fo[i] + 0.5 * (cs.drift_prev[i] + dgo[i])
+        dW[i] = (Po[i] - cs.momentum_prev[i]) / Ts - f_mean - cs.ext_wrench_prev[i]
+    for i in range(3):
+        Tb[i] = T[i] + h * (Ji[i, 0] * dW[0] + Ji[i, 1] * dW[1] + Ji[i, 2] * dW[2])
+        Tb[3 + i] = T[3 + i] + h * dW[3 + i] / m
+
+
+@njit
 def controller_step(cs, meas, ref, sp, model, out):
     """Advance the controller by one period and fill ``out``.
 
@@ -376,6 +402,8 @@ def controller_step(cs, meas, ref, sp, model, out):
     D2 = 0.0
     E1 = 0.0
     E_ahead = 0.0
+    E_kept = 0.0
+    Tb = T.copy()          # the twist the port is booked ahead on (== T unless aligned)
     E2 = 0.0
     P_hat = cs.p_hat.copy()
 
@@ -436,12 +464,22 @@ def controller_step(cs, meas, ref, sp, model, out):
             # prediction's error over L instead of the ports' whole work.
             ea = 0.0
             da = 0.0
+            _booking_twist(cs, J, m, Ts, n_back, Po, dgo, fo, T, Tb)
             for i in range(6):
                 dtp = 0.5 * Ts * (cs.twist_prev[i] + T[i])
-                ea += cs.port_wrench[i] * dtp
+                ea += cs.port_wrench[i] * 0.5 * Ts * (cs.twist_book_prev[i] + Tb[i])
                 da -= cs.damper_wrench[i] * dtp
-            E_ahead = ea - cs.booked_ahead[ja, 0]
-            E1 += E_ahead
+            # What was booked ahead beyond the exact booking stays booked
+            # (the tank keeps it: dissipated).  Handing it back would show,
+            # over the interval from the early debit to the take-back, as
+            # generation: a prediction that overshoots (an impact, a stiff
+            # wall's bounce, a force ramp the L-old estimate lags) is paid
+            # once, never refunded; one that falls short is paid in full
+            # when the exact booking arrives.
+            a_j = cs.booked_ahead[ja, 0]
+            E_kept = max(a_j - E1, 0.0)
+            E_ahead = ea - a_j
+            E1 += E_ahead + E_kept
             D1 += da - cs.booked_ahead[ja, 1]
             jn = (hk - 1) % rc.HISTORY
             cs.booked_ahead[jn, 0] = ea
@@ -780,6 +818,7 @@ def controller_step(cs, meas, ref, sp, model, out):
     cs.p_hat[:] = P_hat
     cs.momentum_prev[:] = Po
     cs.twist_prev[:] = T
+    cs.twist_book_prev[:] = Tb
     cs.position_prev[:] = p
     cs.rotation_prev[:, :] = R
     cs.damper_wrench[:] = W_dmp
@@ -816,6 +855,7 @@ def controller_step(cs, meas, ref, sp, model, out):
     tk.d1_J = D1
     tk.port_energy_J = E1
     tk.ahead_J = E_ahead
+    tk.kept_J = E_kept
     tk.reference_move_J = h_ref
     tk.reference_held = ref_held
     tk.h_cl_J = kin + H_spr
