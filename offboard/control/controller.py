@@ -466,8 +466,8 @@ def controller_step(cs, meas, ref, sp, model, out):
             da = 0.0
             _booking_twist(cs, J, m, Ts, n_back, Po, dgo, fo, T, Tb)
             for i in range(6):
-                dtp = 0.5 * Ts * (cs.twist_prev[i] + T[i])
-                ea += cs.port_wrench[i] * 0.5 * Ts * (cs.twist_book_prev[i] + Tb[i])
+                dtp = 0.5 * Ts * (cs.twist_book_prev[i] + Tb[i])
+                ea += cs.port_wrench[i] * dtp
                 da -= cs.damper_wrench[i] * dtp
             # What was booked ahead beyond the exact booking stays booked
             # (the tank keeps it: dissipated).  Handing it back would show,
