@@ -45,7 +45,7 @@ def test_an_impact_under_8_ms_of_told_latency_generates_no_energy_over_any_inter
     with the booking L late (the tank paid 8 ms after the truth)."""
     res, v = _fly_env(tmp_path_factory, 29)
     assert v["contact_made"] and v["stable"]
-    assert v["max_generation_J"] <= v["passive_tol_J"], v["max_generation_J"]   # measured 0.75 mJ
+    assert v["max_generation_J"] <= v["passive_tol_J"], v["max_generation_J"]   # measured 0.75 mJ, 0.007 mJ with the corrected booking twist
     # the booking ahead did act (it is what moved the tank in time)
     assert np.abs(res.record.out["tank"]["ahead_J"][: res.record.n]).max() > 1e-4
 
@@ -73,7 +73,7 @@ def test_what_is_booked_ahead_is_taken_back_so_the_tank_pays_each_period_once():
     res = run_inproc(cfg, load_scenario("paper-sim"))
     tk = res.record.out["tank"][: res.record.n]
     ahead = tk["ahead_J"]
-    exact = tk["port_energy_J"] - ahead                    # the measured, L-late booking of each period
+    exact = tk["port_energy_J"] - ahead - tk["kept_J"]     # the measured, L-late booking of each period (kept: an overpayment, test_latency_passivity)
     assert np.count_nonzero(ahead) > 0.9 * ahead.size      # it acted all flight
     outstanding = np.cumsum(ahead)
     bound = (round(L_s / Ts) + 1) * np.abs(exact).max()

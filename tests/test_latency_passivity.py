@@ -6,11 +6,12 @@ arrives L later.  Two things made that show as generation: the twist was the
 law's prediction, driven by the observer's filtered external-wrench estimate
 (it lags a force ramp and misses a struck or vanished wall for tens of ms),
 and what an ahead booking overpaid was refunded when the exact one arrived (a
-rise of the storage over the interval since the early debit).  Now the port
-is booked ahead on the twist corrected by the sample's measured external
-wrench, and an overpayment is kept.  Cases: environment 180 of the passivity
-sweep told its latency (held out while this was built: 9.19 mJ before),
-paper-sim at 12 ms told (2.1 mJ before)."""
+rise of the storage over the interval since the early debit).  Now both
+ports are booked ahead on the twist corrected by the sample's measured
+external wrench, and an overpayment is kept.  Cases: environments of the
+told passivity sweep that the change was not built on -- seed 6's held-out
+ones and the spec's holdout_seed (7), flown once after the design was
+fixed -- and paper-sim at 12 ms told."""
 import functools
 from pathlib import Path
 
@@ -30,8 +31,8 @@ SPEC = Path(__file__).resolve().parents[1] / "sitl" / "sweep" / "specs" / "passi
 
 
 @functools.lru_cache(maxsize=None)
-def _env(env):
-    spec = load_spec(str(SPEC), groups=["tank:wrench-only"])
+def _env(env, holdout=False):
+    spec = load_spec(str(SPEC), groups=["tank:wrench-only"], holdout=holdout)
     c = {c.env: c for c in make_cases(spec)}[env]
     assert c.values.get("sensor_latency_known_s") and not c.values.get("sensor_noise_scale")
     res = run_inproc(load_config(), c.scenario)
@@ -45,10 +46,28 @@ def _paper_sim(latency):
     return res, judge(res)
 
 
-def test_bounces_on_a_44_kN_m_wall_under_8_ms_of_told_latency_generate_no_energy_over_any_interval():
-    """env 180 (tilted 44 kN/m wall): 9.19 mJ over one interval with the
-    observer's estimate in the booking twist and refunds; measured 0.60 mJ."""
-    res, v = _env(180)
+def test_a_push_on_a_57_kN_m_wall_under_8_ms_of_told_latency_generates_no_energy_over_any_interval():
+    """holdout_seed env 98 (57 kN/m, mass -20 %): 1.54 mJ over one interval
+    before the change; measured 0.001 mJ."""
+    res, v = _env(98, holdout=True)
+    assert v["contact_made"] and v["stable"]
+    assert v["max_generation_J"] <= v["passive_tol_J"], v["max_generation_J"]
+
+
+def test_impacts_on_a_86_kN_m_sliding_wall_under_8_ms_of_told_latency_are_passive():
+    """holdout_seed env 100 (86 kN/m, tilted 26 deg, sliding 9 cm/s): the
+    damper booked ahead on the law's twist while the port is booked on the
+    corrected one generates 1.46 mJ; both on the corrected twist 0.000 mJ
+    (0.16 mJ before the change)."""
+    res, v = _env(100, holdout=True)
+    assert v["contact_made"] and v["stable"]
+    assert v["max_generation_J"] <= v["passive_tol_J"], v["max_generation_J"]
+
+
+def test_a_push_beyond_the_rotors_on_a_tilted_wall_under_8_ms_of_told_latency_is_passive():
+    """seed 6 env 95 (1.4 kN/m wall tilted 30 deg, 23 N commanded): 2.03 mJ
+    before the change; measured 0.000 mJ."""
+    res, v = _env(95)
     assert v["contact_made"] and v["stable"]
     assert v["max_generation_J"] <= v["passive_tol_J"], v["max_generation_J"]
 
@@ -82,8 +101,10 @@ def test_at_a_lost_contact_under_8_ms_the_storage_rises_no_more_than_the_work_no
     port's work between the loss and the first sample that shows it is in
     the plant before any booking can know it -- that, and no more than the
     1 mJ tolerance beyond it, may show as generation.  Measured: 6.17 mJ
-    against 7.16 unseen, 6.88 against 7.33 (with the observer's filtered
-    estimate in the booking twist: more than 1 mJ beyond it)."""
+    against 7.16 unseen, 6.91 against 7.33 (with the observer's filtered
+    estimate in the booking twist: 8.32 mJ for env 78, beyond it).  Not every
+    loss holds this: holdout_seed envs 53 and 93 exceed their unseen work by
+    1.1-1.6 mJ (README)."""
     for env in (78, 83):
         res, v = _env(env)
         assert v["stable"] and res.scenario.walls[res.scenario.contact_wall].t_off_s < 10.0
