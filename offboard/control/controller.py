@@ -288,7 +288,8 @@ def _predict(cs, model, sp, n_back, p, R, T):
 
 @njit
 def _booking_twist(cs, J, m, Ts, n_back, Po, dgo, fo, T, Tb):
-    """The twist the tank port is booked ahead on (``Tb``, filled): the law's
+    """The twist both ports -- the tank port and the damper -- are booked
+    ahead on (``Tb``, filled): the law's
     predicted twist ``T``, corrected for the external wrench the prediction
     assumed.  The prediction drives the rigid body with the observer's last
     estimate (``cs.ext_wrench_prev``), which is the sample's external wrench
@@ -403,7 +404,7 @@ def controller_step(cs, meas, ref, sp, model, out):
     E1 = 0.0
     E_ahead = 0.0
     E_kept = 0.0
-    Tb = T.copy()          # the twist the port is booked ahead on (== T unless aligned)
+    Tb = T.copy()          # the twist the ports are booked ahead on (== T unless aligned)
     E2 = 0.0
     P_hat = cs.p_hat.copy()
 
@@ -458,10 +459,12 @@ def controller_step(cs, meas, ref, sp, model, out):
             # Booked ahead: the exact booking above is L late, and over those
             # L the truth already holds what the ports did (an impact, a lost
             # contact: tens of mJ seen as generation).  So the period that
-            # just ended is booked now on the predicted twist, and that
-            # estimate is taken back when the measured booking of the same
-            # period arrives: the total stays the exact one, the lag is the
-            # prediction's error over L instead of the ports' whole work.
+            # just ended is booked now on the predicted twist (corrected by
+            # the sample's measured external wrench: _booking_twist), and that
+            # estimate is replaced by the measured booking of the same period
+            # when it arrives (an overpayment is kept, below): the total is
+            # the exact one or more, and what lags is the prediction's
+            # shortfall over L instead of the ports' whole work.
             ea = 0.0
             da = 0.0
             _booking_twist(cs, J, m, Ts, n_back, Po, dgo, fo, T, Tb)

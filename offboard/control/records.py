@@ -179,7 +179,7 @@ STATE = np.dtype([
     ("damper_history", F8, (HISTORY, 6)),  # damper wrench of the last HISTORY periods (ring, same index)
     ("pose_meas_prev", F8, 12),     # previous measured (unpredicted) position (3) and attitude (9, row-major)
     ("twist_meas_prev", F8, 6),     # previous measured body twist
-    ("twist_book_prev", F8, 6),     # previous body twist the tank port was booked ahead on (the law's, corrected by the measured external wrench)
+    ("twist_book_prev", F8, 6),     # previous body twist the ports were booked ahead on (the law's, corrected by the measured external wrench)
     ("booked_ahead", F8, (HISTORY, 2)),    # J, port (E1) and damper (D1) energy of each period booked ahead on the prediction (ring)
 ], align=True)
 
@@ -209,7 +209,7 @@ OUTPUTS = np.dtype([
         ("beta", FLAG),                  # beta of eq. (35): 1 tank accepts energy
         ("d1_J", F8),                    # J, damper dissipation D1 over the last period (34)
         ("port_energy_J", F8),           # J, what the tank port (tracking + saturation/lag residual) drew (E1)
-        ("ahead_J", F8),                 # J, of E1: booked ahead on the predicted twist minus its correction by the measured
+        ("ahead_J", F8),                 # J, of E1: booked ahead on the booking twist minus the ahead value it replaces (the measured booking is the rest)
         ("kept_J", F8),                  # J, of E1: what an earlier period's ahead booking overpaid against its exact booking, kept (never refunded)
         ("reference_move_J", F4),        # J, energy paid for command-frame moves this step
         ("reference_held", FLAG),        # 1: the tank could not pay a command-frame move
