@@ -165,7 +165,8 @@ def load_flight(config_path, sets, scenario: str):
         for s in cfg_sets:
             apply_set(table, s)
         sc = dataclasses.replace(sc, config=table)
-    effective_config(cfg, sc)          # the merged table is validated now, before anything flies
+    eff = effective_config(cfg, sc)    # the merged table is validated now, before anything flies
+    excitation_windows(sc, eff.mission)  # and the tare manoeuvre against the phases it flies in
     return cfg, sc
 
 
