@@ -12,6 +12,7 @@ from offboard.mission import Mission, load_flight, load_scenario
 from sitl.inproc import fill_references, run_inproc
 
 ON = ("mission.tare_excitation=true",)
+OFF = ("mission.tare_excitation=false",)
 WINDOW = (5.0, 7.0)            # paper-experiment: the climb's hold, where the manoeuvre flies
 
 
@@ -39,7 +40,7 @@ def test_the_tare_manoeuvre_moves_the_true_rotor_thrusts_like_a_push_would_witho
     lateral one both swing by newtons; the wall never feels the vehicle
     before the contact phase, every interval stays passive, the tank pays
     for the command-frame moves, and the regulate phase keeps its figure."""
-    res_off, r_off, t_off = _flight()
+    res_off, r_off, t_off = _flight(OFF)
     res_on, r_on, t_on = _flight(ON)
     (fx_off, fy_off), (fx_on, fy_on) = _patterns(r_off, t_off), _patterns(r_on, t_on)
     # the push's pattern still settles from the climb in both flights (the
