@@ -29,6 +29,7 @@ import tty
 import numpy as np
 
 
+from offboard.app import eventloop
 from offboard.app.mavlink_link import APP_COMPID, APP_SYSID, MavlinkAutopilotLink
 from offboard.app.session import AppResult, OffboardApp
 from offboard.config import Config
@@ -158,7 +159,7 @@ def run_sim(cfg: Config, scenario: Scenario, transport: str = "udp", realtime: b
     if signing_key is None and eff.link.signing_key:
         signing_key = load_signing_key(eff.link.signing_key)
     wall0 = time.perf_counter()
-    res, ap, app = asyncio.run(fly_linked(cfg, scenario, transport, realtime, sinks=sinks, seed=seed,
+    res, ap, app = eventloop.run(fly_linked(cfg, scenario, transport, realtime, sinks=sinks, seed=seed,
                                           signing_key=signing_key, true_vehicle=true_vehicle, **kw))
     total = time.perf_counter() - wall0
     if res.n_flight == 0 and res.status == "refused":

@@ -176,6 +176,7 @@ class OffboardApp:
         self._prime_last_us = 0
         self._primed = None                  # set once prime_s of autopilot time has been primed
         self._last_prime_wall = 0.0
+        self._rotors_src = self._rotors_view = None     # see _rotors_of
 
     # ------------------------------------------------------------------
         # sinks that show link health (telemetry) ask the app for it
@@ -376,21 +377,23 @@ class OffboardApp:
             if k - self._exit_k0 >= self.exit_hold_periods and not self._land_requested:
                 self._request_land()
         # -- the command goes out first, unless control is lost ----------
-        lost = self.loss_of_control.check(x, out["rotors"]["saturation"])
+        rotors = self._rotors_of(out)
+        lost = self.loss_of_control.check(x, rotors["saturation"])
+        age_ns = time.time_ns() - stamp if stamp else 0      # the state's age as the command leaves
         if lost:
             self._trip(lost, status="lost_control", what="LOST CONTROL")
-        elif (self.max_state_age_ns is not None and stamp
-              and time.time_ns() - stamp > self.max_state_age_ns):
+        elif self.max_state_age_ns is not None and stamp and age_ns > self.max_state_age_ns:
             st["late"] += 1              # the step itself was held up: this command is stale too
         else:
-            a_ms = (time.time_ns() - stamp) / 1e6 if stamp else float("nan")
-            self.link.send_rotors(tu, out["rotors"]["command"])
+            a_ms = age_ns / 1e6 if stamp else float("nan")
+            self.link.send_rotors(tu, rotors["command"])
             self._last_cmd_wall = time.monotonic()
             st["state_age_ms"] = a_ms
             if a_ms > st["max_state_age_ms"]:
                 st["max_state_age_ms"] = a_ms
         self.latency.append(time.perf_counter_ns() - t_in)
-        self._ask_clock(tu)
+        if self._ts_last_us is None or tu - self._ts_last_us >= self._ts_period_us or tu < self._ts_last_us:
+            self._ask_clock(tu)
         # -- then the record ------------------------------------------
         truth = None
         if self.truth_source is not None:
@@ -406,6 +409,13 @@ class OffboardApp:
                 s.on_row(rec, i)
             except Exception:  # noqa: BLE001 - a sink never stops the control loop
                 self.sink_errors += 1
+
+    def _rotors_of(self, out):
+        """``out["rotors"]`` (a view, made once per outputs record: the
+        controller steps into the same record every period)."""
+        if out is not self._rotors_src:
+            self._rotors_src, self._rotors_view = out, out["rotors"]
+        return self._rotors_view
 
     def _feed_age(self) -> None:
         """The measured age to the controller's prediction (controller.latency_source)."""

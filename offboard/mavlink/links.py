@@ -443,12 +443,16 @@ _ACT_SIZE = _ACT.unpacker.size
 _MCRF4XX = getattr(mavlink2, "mcrf4xx", None)     # fastcrc's, when pymavlink found it
 
 
+_EXTRA = [bytes((i,)) for i in range(256)]       # a CRC_EXTRA as the one byte the CRC runs on last
+_CRC = struct.Struct("<H")
+
+
 def _crc(buf, extra: int) -> int:
-    """MAVLink's CRC-16/MCRF4XX over buf and the message's CRC_EXTRA."""
+    """MAVLink's CRC-16/MCRF4XX over buf (any bytes-like) and the message's CRC_EXTRA."""
     if _MCRF4XX is not None:
-        return _MCRF4XX(bytes(buf) + bytes((extra,)), 0xFFFF)
-    c = mavlink2.x25crc(buf)
-    c.accumulate(bytes((extra,)))
+        return _MCRF4XX(_EXTRA[extra], _MCRF4XX(buf, 0xFFFF))    # the CRC runs on: no joined copy
+    c = mavlink2.x25crc(bytes(buf))
+    c.accumulate(_EXTRA[extra])
     return c.crc
 
 
@@ -612,8 +616,8 @@ class MavlinkEndpoint:
                 n -= 1
             mid = msg.id
             head = _HDR.pack(253, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
-            body = head + payload[:n]
-            buf = body + struct.pack("<H", _crc(body[1:], msg.crc_extra))
+            body = head + (payload if n == len(payload) else payload[:n])
+            buf = body + _CRC.pack(_crc(memoryview(body)[1:], msg.crc_extra))
         else:
             buf = msg.pack(mav)
         mav.seq = (mav.seq + 1) & 0xFF
@@ -641,7 +645,7 @@ class MavlinkEndpoint:
         if nb >= 12 and data[0] == 253 and not self.signing and nb == data[1] + 12 and data[2] == 0 \
                 and self.mav.buf_len() == 0:
             fast = _FAST_DECODE.get(data[7] | (data[8] << 8) | (data[9] << 16))
-            if fast is not None and data[-2] | (data[-1] << 8) == _crc(data[1:-2], fast[1]):
+            if fast is not None and data[-2] | (data[-1] << 8) == _crc(memoryview(data)[1:-2], fast[1]):
                 m = fast[0](data[10:-2])
                 m._header = mavlink2.MAVLink_header(m.id, 0, data[3], data[1], data[4], data[5], data[6])
                 m._msgbuf = data

@@ -3,6 +3,7 @@ attach.  Messages are built only when due (telemetry.max_rate_hz of wall
 clock), so the control path pays a clock read on most periods."""
 from __future__ import annotations
 
+import functools
 import math
 import time
 
@@ -32,16 +33,20 @@ class TelemetrySink:
     def on_row(self, rec, i: int) -> None:
         # the harness's truth rows (if any) are read by name: contact.normal_force_N,
         # energy.storage_J, contact.env_energy_J (the summary's contract)
-        truth = rec.truth[i] if rec.truth is not None else None
-        if self._h0 is None and truth is not None and not math.isnan(truth["energy"]["storage_J"]):
-            self._h0 = (truth["energy"]["storage_J"], truth["contact"]["env_energy_J"])
+        # (the storage's origin is the first row that has it: looked at on every
+        # row until then, on due rows only after)
+        if self._h0 is None and rec.truth is not None:
+            truth = rec.truth[i]
+            if not math.isnan(truth["energy"]["storage_J"]):
+                self._h0 = (truth["energy"]["storage_J"], truth["contact"]["env_energy_J"])
         now = time.monotonic()
         if now < self._next:
             return
         self._next = now + self.period_s
+        truth = rec.truth[i] if rec.truth is not None else None
         t = float(rec.t[i])
         x, o, r = rec.meas[i], rec.out[i], rec.ref[i]
-        pub = self.pub.publish
+        pub = functools.partial(self.pub.publish, wake=False)     # one wake-up of the sender for the five
         pub(State(t, x["position"].tolist(), x["q"].tolist(), x["velocity"].tolist(), x["angular_velocity"].tolist()))
         track = r["tracking"] > 0.5
         f_true = float(truth["contact"]["normal_force_N"]) if truth is not None else math.nan
@@ -62,6 +67,7 @@ class TelemetrySink:
                 pass
         ph = int(rec.phase[i])
         pub(Status(t=t, phase=self.phases[ph] if 0 <= ph < len(self.phases) else "", **st))
+        self.pub.wake()
 
     def close(self) -> None:
         self.pub.close()

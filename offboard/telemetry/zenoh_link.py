@@ -311,9 +311,12 @@ class TelemetryPublisher:
         self.close()
 
     # -- hot path -------------------------------------------------------------
-    def publish(self, msg: Message) -> bool:
+    def publish(self, msg: Message, wake: bool = True) -> bool:
         """Queue one message. Returns True if queued, False if decimated,
-        disabled, closed or malformed. Never raises, never blocks."""
+        disabled, closed or malformed. Never raises, never blocks.
+        ``wake=False``: leave the sender thread asleep (several messages of one
+        instant queued, then one :meth:`wake`: one thread hand-off, not one per
+        message, on the control thread's time)."""
         if self._closed:
             return False
         try:
@@ -334,13 +337,18 @@ class TelemetryPublisher:
                 self.dropped += 1            # deque(maxlen) drops the oldest
             q.append((cls, data))
             self.enqueued += 1
-            if not self._wake.is_set():
+            if wake and not self._wake.is_set():
                 self._wake.set()
             return True
         except Exception as e:  # malformed message: count, warn once
             self.errors += 1
             self._warn("encode", e)
             return False
+
+    def wake(self) -> None:
+        """Send what was queued with ``publish(..., wake=False)``."""
+        if self._q and not self._wake.is_set():
+            self._wake.set()
 
     # -- worker ---------------------------------------------------------------
     def _run(self) -> None:

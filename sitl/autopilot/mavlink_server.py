@@ -278,14 +278,14 @@ class MavlinkServer:
         if kind == SP_ACTUATOR:
             if m.group_mlx != 0:
                 return
-            ctl = m.controls
-            if not all_finite(ctl[:6]) or min(ctl[:6]) < 0.0 or max(ctl[:6]) > 1.0:
+            ctl = m.controls[:6]
+            if not all_finite(ctl) or min(ctl) < 0.0 or max(ctl) > 1.0:
                 c.rx_invalid += 1
                 ls.ep.warn("invalid command", "rotor controls %s outside [0, 1] or not finite: ignored",
-                           [round(v, 3) for v in ctl[:6]])
+                           [round(v, 3) for v in ctl])
                 return
             # over zenoh only offboard_control_mode keeps the stream alive (PX4)
-            what = ap.actuator_command(ctl[:6], m.time_usec, keeps_offboard_alive=getattr(m, "keeps_offboard_alive", True))
+            what = ap.actuator_command(ctl, m.time_usec, keeps_offboard_alive=getattr(m, "keeps_offboard_alive", True))
             if what == "duplicate":
                 c.rx_duplicate += 1
             elif what == "out of order":

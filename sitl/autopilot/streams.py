@@ -93,16 +93,16 @@ def _battery(ap):
 
 def build(ap, msgid: int):
     """The message ``msgid`` now, or None when this vehicle has none."""
+    if msgid == mav.MAVLINK_MSG_ID_ODOMETRY:      # every period: first, and nothing else computed
+        v, o = ap.odom_values, ap.server.odom
+        o.time_usec = ap.odometry_stamp_us()      # the sample's time (PX4: timestamp_sample)
+        o.x, o.y, o.z = v[0], v[1], v[2]
+        o.q = v[3:7]
+        o.vx, o.vy, o.vz = v[7], v[8], v[9]
+        o.rollspeed, o.pitchspeed, o.yawspeed = v[10], v[11], v[12]
+        return o
     x, now = ap.x, ap.now_us()
     ms = (now // 1000) & 0xFFFFFFFF
-    if msgid == mav.MAVLINK_MSG_ID_ODOMETRY:
-        f, o = ap.fields, ap.server.odom
-        o.time_usec = ap.odometry_stamp_us()      # the sample's time (PX4: timestamp_sample)
-        o.x, o.y, o.z = f.pos.tolist()
-        o.q = f.q.tolist()
-        o.vx, o.vy, o.vz = f.vel_body.tolist()
-        o.rollspeed, o.pitchspeed, o.yawspeed = f.omega.tolist()
-        return o
     if msgid == mav.MAVLINK_MSG_ID_HEARTBEAT:
         return heartbeat(ap)
     if msgid == mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:

@@ -44,7 +44,7 @@ import time
 import numpy as np
 
 from offboard.airframe import Airframe
-from offboard.mavlink.codec import odometry_fields
+from offboard.mavlink.codec import encode_odometry
 from offboard.mission import effective_config
 from sitl.world import TRUTH, TruthProbe, make_plant
 from sitl.physics.sensors import FusedStateSensor
@@ -102,9 +102,14 @@ class Autopilot:
         self.running = False          # physics advancing
         self.k = 0                    # steps since the physics (re)started
         self.steps_total = 0
-        self.x = self.sensor.measure(0.0, self.plant.pos, self.plant.vel, self.plant.R, self.plant.omega)
-        self.fields = odometry_fields(self.x)
+        # the plant's state vector is allocated once: its views serve every step
+        self._pl_views = (self.plant.pos, self.plant.vel, self.plant.R, self.plant.omega)
+        self.x = self.sensor.measure(0.0, *self._pl_views)
+        self._odom_f = np.empty(13)
+        self.odom_values = self._odometry_values()    # the 13 ODOMETRY floats of self.x (a list)
+        self._lam = np.empty(6)                       # rotor thrust from the offboard command (N)
         self._run_start_us = 0
+        self._run_now_us = 0          # now_us() while running: start + k Ts, kept as k moves
         self._frozen_at_us = 0
         self._frozen_at_wall = time.monotonic()
         self.last_state_us = -1
@@ -180,7 +185,7 @@ class Autopilot:
 
     def now_us(self) -> int:
         if self.running:
-            return self._run_start_us + int(round(self.k * self.Ts * 1e6))
+            return self._run_now_us
         return self._frozen_at_us + int((time.monotonic() - self._frozen_at_wall) * 1e6)
 
     def clock_ns(self) -> int:
@@ -211,6 +216,12 @@ class Autopilot:
 
     def rotor_thrust(self) -> np.ndarray:
         return self.plant.rotor_thrust
+
+    def _odometry_values(self) -> list:
+        """The ODOMETRY fields of ``self.x`` (pos, q, body velocity, rates;
+        float32 values), once per state for every link and stream."""
+        encode_odometry(self.x, self._odom_f)
+        return self._odom_f.tolist()
 
     # ------------------------------------------------------------------
     # commander glue
@@ -368,6 +379,7 @@ class Autopilot:
         now = self.now_us()
         self._run_start_us = max(now, self.last_state_us + 1 + self.state_age_us())
         self.k = 0
+        self._run_now_us = self._run_start_us
         self.running = True
         wall = time.monotonic()
         self._rt_wall0 = wall
@@ -390,7 +402,7 @@ class Autopilot:
         if not c.armed:
             return np.zeros(6)
         if c.mode is Mode.OFFBOARD and c.sp_kind == SP_ACTUATOR:
-            return self.plant.thrust_from_commands(self._cmd)
+            return self.plant.thrust_from_commands(self._cmd, self._lam)
         return self.nav.thrust(c.mode, self.sensor.current, self.Ts)   # PX4's loops: its newest estimate
 
     def _step(self) -> None:
@@ -406,12 +418,13 @@ class Autopilot:
             pl.advance(lam, self.Ts)
             self.charge_used_As += (0.3 + 0.45 * sum(pl.rotor_thrust.tolist())) * self.Ts
             self.k += 1
+            self._run_now_us = self._run_start_us + int(round(self.k * self.Ts * 1e6))
             self.steps_total += 1
             self._last_step_wall = time.monotonic()
-            x = self.sensor.measure(self.k * self.Ts, pl.pos, pl.vel, pl.R, pl.omega)
+            x = self.sensor.measure(self.k * self.Ts, *self._pl_views)
             if self.sensor.fresh:
                 self.x = x
-                self.fields = odometry_fields(self.x)
+                self.odom_values = self._odometry_values()
                 self._publish_state()
                 self._supervise()
                 return
