@@ -43,11 +43,13 @@ import time
 
 import numpy as np
 
-from offboard.airframe import Airframe
+from offboard._jit import njit
+from offboard.airframe import Airframe, command_to_thrust
 from offboard.mavlink.codec import encode_odometry
 from offboard.mission import effective_config
 from sitl.world import TRUTH, TruthProbe, make_plant
-from sitl.physics.sensors import FusedStateSensor
+from sitl.physics.sensors import SS_FRESH, FusedStateSensor, sensor_sample
+from sitl.physics.vehicle import Q_LAM_MAX, X_LAM, X_P, X_R, X_V, X_W, plant_advance
 
 from .commander import CRITICAL, INFO, SP_ACTUATOR, WARNING, Commander, CommanderParams, Mode
 from .mavlink_server import MavlinkServer
@@ -55,6 +57,31 @@ from .navigator import Navigator
 from .params import Params
 
 log = logging.getLogger("hexa.plant")
+
+@njit
+def vehicle_period(from_cmd, cmd, curve_k, lam, ps, n_sub, h, q, J, J_inv, M, r_tip, feet, walls, ptruth,
+                   ss, sp, noise, x, fields):
+    """One control period of the simulated vehicle in one compiled call: the
+    rotor thrust (from the normalised offboard commands ``cmd`` on the thrust
+    curve when ``from_cmd``, else ``lam`` as given), the physics for the
+    period under zero-order hold, the fused-state sensor's sample ``x`` (13)
+    and, when it is a fresh one, its ODOMETRY floats ``fields`` (13).  The
+    same compiled pieces, in the same order, as the in-process loop
+    (``sitl.loop.fly_periods``): the same numbers.  Returns (fresh, the sum
+    of the true rotor thrusts after the period, N)."""
+    if from_cmd:
+        command_to_thrust(cmd, q[Q_LAM_MAX], curve_k, lam)
+    plant_advance(ps, lam, n_sub, h, q, J, J_inv, M, r_tip, feet, walls, ptruth)
+    total = 0.0
+    for i in range(6):
+        total += ps[X_LAM + i]
+    R = ps[X_R:X_R + 9].copy().reshape(3, 3)
+    sensor_sample(ss, sp, noise, ps[X_P:X_P + 3], ps[X_V:X_V + 3], R, ps[X_W:X_W + 3], x)
+    fresh = ss[SS_FRESH] > 0.5
+    if fresh:
+        encode_odometry(x, fields)
+    return fresh, total
+
 
 _TRUTH_RING = 256       # truth rows kept for the app (lockstep hands each out within one period)
 
@@ -102,12 +129,11 @@ class Autopilot:
         self.running = False          # physics advancing
         self.k = 0                    # steps since the physics (re)started
         self.steps_total = 0
-        # the plant's state vector is allocated once: its views serve every step
-        self._pl_views = (self.plant.pos, self.plant.vel, self.plant.R, self.plant.omega)
-        self.x = self.sensor.measure(0.0, *self._pl_views)
+        self.x = self.sensor.measure(0.0, self.plant.pos, self.plant.vel, self.plant.R, self.plant.omega)
         self._odom_f = np.empty(13)
         self.odom_values = self._odometry_values()    # the 13 ODOMETRY floats of self.x (a list)
         self._lam = np.empty(6)                       # rotor thrust from the offboard command (N)
+        self._n_sub = max(1, int(round(self.Ts / self.plant.h)))     # physics steps per period (Plant.advance)
         self._run_start_us = 0
         self._run_now_us = 0          # now_us() while running: start + k Ts, kept as k moves
         self._frozen_at_us = 0
@@ -138,13 +164,18 @@ class Autopilot:
 
     def _warm_kernels(self, cfg, scenario, true_vehicle) -> None:
         """Compile (or load) every kernel a flight steps now, never in its
-        first real-time period: a throwaway plant steps once, the autopilot's
-        own controller allocates once."""
+        first real-time period: a throwaway plant and sensor step once each
+        way (offboard command, autopilot's thrust), the autopilot's own
+        controller allocates once."""
         spare = make_plant(cfg, scenario, true_vehicle)
-        spare.advance(np.asarray(self.plant.hover_thrust(), float), self.Ts)
+        sn = FusedStateSensor(cfg.sensor, self.rate_hz, 0)
+        for from_cmd in (True, False):
+            vehicle_period(from_cmd, np.full(6, 0.5), spare.curve_k, np.asarray(self.plant.hover_thrust(), float),
+                           spare.ps, self._n_sub, self.Ts / self._n_sub, spare.q, spare.J, spare.J_inv, spare.M,
+                           spare.r_tip, spare.feet, spare.walls, spare.truth, sn.state, sn.params, np.zeros(12),
+                           np.empty(13), np.empty(13))
         TruthProbe(spare, None, scenario, cfg.vehicle.mass_kg).sample_plant(np.full((), np.nan, TRUTH))
         self.nav.hold_thrust(self.x, self.x[0:3].copy(), np.zeros(3), 0.0)
-        self.plant.thrust_from_commands(np.full(6, 0.5))
     # ------------------------------------------------------------------
     # front ends
     def add_link(self, transport, kind: str = "onboard", name: str | None = None):
@@ -397,13 +428,16 @@ class Autopilot:
         self._frozen_at_wall = time.monotonic()
         self._event("on the ground, disarmed: physics frozen")
 
-    def _rotor_thrust(self) -> np.ndarray:
+    def _rotor_thrust(self):
+        """(from the offboard command, thrust N): the thrust the period holds
+        is the offboard command's on the thrust curve (computed in
+        ``vehicle_period``), or the autopilot's own, or none."""
         c = self.commander
         if not c.armed:
-            return np.zeros(6)
+            return False, np.zeros(6)
         if c.mode is Mode.OFFBOARD and c.sp_kind == SP_ACTUATOR:
-            return self.plant.thrust_from_commands(self._cmd, self._lam)
-        return self.nav.thrust(c.mode, self.sensor.current, self.Ts)   # PX4's loops: its newest estimate
+            return True, self._lam
+        return False, np.ascontiguousarray(self.nav.thrust(c.mode, self.sensor.current, self.Ts), float)   # PX4's loops: its newest estimate
 
     def _step(self) -> None:
         if self.commander.actuator_driven():
@@ -412,19 +446,23 @@ class Autopilot:
                 self.answered_in_time += 1
             else:
                 self.answered_late += 1
-        pl = self.plant
+        pl, sn = self.plant, self.sensor
+        n_sub, h = self._n_sub, self.Ts / self._n_sub
         for _ in range(64):
-            lam = self._rotor_thrust()
-            pl.advance(lam, self.Ts)
-            self.charge_used_As += (0.3 + 0.45 * sum(pl.rotor_thrust.tolist())) * self.Ts
+            from_cmd, lam = self._rotor_thrust()
+            x = np.empty(13)
+            noise = sn.rng.standard_normal(12) if sn.cfg.enabled else sn._zeros     # as FusedStateSensor.measure
+            fresh, thrust = vehicle_period(from_cmd, self._cmd, pl.curve_k, lam, pl.ps, n_sub, h, pl.q, pl.J,
+                                           pl.J_inv, pl.M, pl.r_tip, pl.feet, pl.walls, pl.truth,
+                                           sn.state, sn.params, noise, x, self._odom_f)
+            self.charge_used_As += (0.3 + 0.45 * thrust) * self.Ts
             self.k += 1
             self._run_now_us = self._run_start_us + int(round(self.k * self.Ts * 1e6))
             self.steps_total += 1
             self._last_step_wall = time.monotonic()
-            x = self.sensor.measure(self.k * self.Ts, *self._pl_views)
-            if self.sensor.fresh:
+            if fresh:
                 self.x = x
-                self.odom_values = self._odometry_values()
+                self.odom_values = self._odom_f.tolist()
                 self._publish_state()
                 self._supervise()
                 return

@@ -481,9 +481,8 @@ class Plant:
         plant_advance(self.ps, np.asarray(lam_cmd, float), n, dt / n, self.q, self.J, self.J_inv,
                       self.M, self.r_tip, self.feet, self.walls, self.truth)
 
-    def thrust_from_commands(self, cmd, out: np.ndarray | None = None) -> np.ndarray:
-        """Rotor thrust (N) of normalised commands, on the thrust curve (into ``out`` if given)."""
-        out = np.empty(6) if out is None else out
+    def thrust_from_commands(self, cmd) -> np.ndarray:
+        out = np.empty(6)
         command_to_thrust(np.asarray(cmd, float), self.q[Q_LAM_MAX], self.curve_k, out)
         return out
 
