@@ -109,6 +109,7 @@ class MavlinkAutopilotLink(AutopilotLink):
     def attach(self, loop) -> None:
         warm_kernels()                         # the decode kernel, before the first state arrives
         self.ep.on_message = self._on_message
+        self.ep.reuse_messages = True          # _on_message keeps no per-period message past its call
         self.ep.attach(loop)
 
     def detach(self) -> None:

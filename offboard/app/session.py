@@ -377,8 +377,8 @@ class OffboardApp:
             if k - self._exit_k0 >= self.exit_hold_periods and not self._land_requested:
                 self._request_land()
         # -- the command goes out first, unless control is lost ----------
-        rotors = self._rotors_of(out)
-        lost = self.loss_of_control.check(x, rotors["saturation"])
+        sat, command = self._rotors_of(out)
+        lost = self.loss_of_control.check(x, sat)
         age_ns = time.time_ns() - stamp if stamp else 0      # the state's age as the command leaves
         if lost:
             self._trip(lost, status="lost_control", what="LOST CONTROL")
@@ -386,7 +386,7 @@ class OffboardApp:
             st["late"] += 1              # the step itself was held up: this command is stale too
         else:
             a_ms = age_ns / 1e6 if stamp else float("nan")
-            self.link.send_rotors(tu, rotors["command"])
+            self.link.send_rotors(tu, command)
             self._last_cmd_wall = time.monotonic()
             st["state_age_ms"] = a_ms
             if a_ms > st["max_state_age_ms"]:
@@ -411,10 +411,12 @@ class OffboardApp:
                 self.sink_errors += 1
 
     def _rotors_of(self, out):
-        """``out["rotors"]`` (a view, made once per outputs record: the
-        controller steps into the same record every period)."""
+        """(``out["rotors"]["saturation"]``, ``out["rotors"]["command"]``):
+        views, made once per outputs record (the controller steps into the
+        same record every period)."""
         if out is not self._rotors_src:
-            self._rotors_src, self._rotors_view = out, out["rotors"]
+            r = out["rotors"]
+            self._rotors_src, self._rotors_view = out, (r["saturation"], r["command"])
         return self._rotors_view
 
     def _feed_age(self) -> None:

@@ -456,15 +456,26 @@ def _crc(buf, extra: int) -> int:
     return c.crc
 
 
-def _decode_odometry(payload: bytes):
+def _decode_odometry(payload: bytes, m=None):
+    """The message of ``payload``; into ``m`` (an ODOMETRY message to reuse) if given."""
     t = _ODOM.unpacker.unpack(payload.ljust(_ODOM_SIZE, b"\0"))
-    return _ODOM(t[0], t[56], t[57], t[1], t[2], t[3], list(t[4:8]), t[8], t[9], t[10], t[11], t[12], t[13],
-                 list(t[14:35]), list(t[35:56]), t[58], t[59], t[60])
+    if m is None:
+        return _ODOM(t[0], t[56], t[57], t[1], t[2], t[3], list(t[4:8]), t[8], t[9], t[10], t[11], t[12], t[13],
+                     list(t[14:35]), list(t[35:56]), t[58], t[59], t[60])
+    m.time_usec, m.frame_id, m.child_frame_id, m.x, m.y, m.z = t[0], t[56], t[57], t[1], t[2], t[3]
+    m.q, m.vx, m.vy, m.vz = list(t[4:8]), t[8], t[9], t[10]
+    m.rollspeed, m.pitchspeed, m.yawspeed = t[11], t[12], t[13]
+    m.pose_covariance, m.velocity_covariance = list(t[14:35]), list(t[35:56])
+    m.reset_counter, m.estimator_type, m.quality = t[58], t[59], t[60]
+    return m
 
 
-def _decode_actuator(payload: bytes):
+def _decode_actuator(payload: bytes, m=None):
     t = _ACT.unpacker.unpack(payload.ljust(_ACT_SIZE, b"\0"))
-    return _ACT(t[0], t[9], t[10], t[11], list(t[1:9]))
+    if m is None:
+        return _ACT(t[0], t[9], t[10], t[11], list(t[1:9]))
+    m.time_usec, m.group_mlx, m.target_system, m.target_component, m.controls = t[0], t[9], t[10], t[11], list(t[1:9])
+    return m
 
 
 _odom_rest = [None, None, None, b""]     # covariances and tail last encoded, and their bytes
@@ -484,9 +495,12 @@ def _payload_odometry(m) -> bytes:
     return head + c[3]
 
 
-def _decode_timesync(payload: bytes):
+def _decode_timesync(payload: bytes, m=None):
     t = _TSYNC.unpacker.unpack(payload.ljust(_TSYNC.unpacker.size, b"\0"))
-    return _TSYNC(*t)
+    if m is None:
+        return _TSYNC(*t)
+    m.tc1, m.ts1 = t
+    return m
 
 
 def _payload_timesync(m) -> bytes:
@@ -592,6 +606,11 @@ class MavlinkEndpoint:
         # completed by the next datagram's bytes (it would swallow them)
         self._datagrams = bool(getattr(transport, "datagrams", False))
         transport.watch_foreign(self._on_foreign)
+        # the per-period messages decoded into one object per type, reused:
+        # for a consumer that never keeps a message past its callback (the
+        # app's link, the plant's server); off: a new object per message
+        self.reuse_messages = False
+        self._reused: dict[int, object] = {}
 
     def _on_foreign(self, addr, nbytes: int) -> None:
         self.counters.rx_foreign += 1
@@ -642,12 +661,23 @@ class MavlinkEndpoint:
         c = self.counters
         c.rx_bytes += len(data)
         nb = len(data)
+        # (a datagram endpoint's parser is empty between datagrams: see below)
         if nb >= 12 and data[0] == 253 and not self.signing and nb == data[1] + 12 and data[2] == 0 \
-                and self.mav.buf_len() == 0:
-            fast = _FAST_DECODE.get(data[7] | (data[8] << 8) | (data[9] << 16))
+                and (self._datagrams or self.mav.buf_len() == 0):
+            mid = data[7] | (data[8] << 8) | (data[9] << 16)
+            fast = _FAST_DECODE.get(mid)
             if fast is not None and data[-2] | (data[-1] << 8) == _crc(memoryview(data)[1:-2], fast[1]):
-                m = fast[0](data[10:-2])
-                m._header = mavlink2.MAVLink_header(m.id, 0, data[3], data[1], data[4], data[5], data[6])
+                if self.reuse_messages:
+                    m = self._reused.get(mid)
+                    if m is None:
+                        m = self._reused[mid] = fast[0](data[10:-2])
+                    else:
+                        fast[0](data[10:-2], m)
+                    h = m._header
+                    h.compat_flags, h.mlen, h.seq, h.srcSystem, h.srcComponent = data[3], data[1], data[4], data[5], data[6]
+                else:
+                    m = fast[0](data[10:-2])
+                    m._header = mavlink2.MAVLink_header(m.id, 0, data[3], data[1], data[4], data[5], data[6])
                 m._msgbuf = data
                 m._signed = False
                 c.rx_packets += 1

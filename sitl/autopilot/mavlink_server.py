@@ -117,6 +117,8 @@ class MavlinkServer:
             raise ValueError(f"link kind {kind!r}: expected onboard or gcs")
         ls = _LinkState(ep, kind)
         ep.on_message = lambda m, ls=ls: self._on_message(ls, m)
+        if isinstance(ep, MavlinkEndpoint):
+            ep.reuse_messages = True     # _on_message keeps no per-period message past its call
         for msgid, hz in streams.DEFAULT_STREAMS[kind].items():
             ls.interval_us[msgid] = self.ap.Ts * 1e6 if hz is None else 1e6 / hz
         ls.interval_us[mav.MAVLINK_MSG_ID_HEARTBEAT] = 1e6
