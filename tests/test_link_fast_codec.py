@@ -57,3 +57,40 @@ def test_the_fast_codec_sends_and_reads_what_pymavlink_does(msg):
     bad = bytearray(want)
     bad[-1] ^= 0x01
     assert peer.feed(bytes(bad)) == [] and peer.counters.rx_bad_crc == 1
+
+
+@pytest.mark.parametrize("msg", MESSAGES[:3], ids=lambda m: m.get_type())
+def test_an_endpoint_that_reuses_messages_hands_out_one_object_per_type_with_each_datagrams_values(msg):
+    """The app's link and the plant's server keep no per-period message past
+    its callback: their endpoints decode into one object per type.  Every
+    field and the header (sender, sequence) are those of the datagram just
+    read, as pymavlink decodes it; a bad CRC is still refused and counted."""
+    rx, ep, peer = _pair()
+    peer.reuse_messages = True
+    other = MavlinkEndpoint(UdpTransport(("127.0.0.1", 0), ("127.0.0.1", rx.local[1])), 7, 42)
+    seen = []
+    for sender in (ep, other, ep):
+        sender.send(msg)
+        data = rx.read(1)[0]
+        back = peer.feed(data)
+        slow = mav.MAVLink(None).parse_buffer(bytes(data))
+        assert len(back) == 1 and len(slow) == 1
+        for name in msg.get_fieldnames():
+            assert _same(getattr(back[0], name), getattr(slow[0], name)), name
+        h, hs = back[0]._header, slow[0]._header
+        assert (h.srcSystem, h.srcComponent, h.seq, h.mlen) == (hs.srcSystem, hs.srcComponent, hs.seq, hs.mlen)
+        assert back[0].get_srcSystem() == sender.sysid and back[0].get_srcComponent() == sender.compid
+        seen.append(back[0])
+    assert seen[0] is seen[1] is seen[2]
+    bad = bytearray(msg.pack(mav.MAVLink(None, srcSystem=1, srcComponent=1)))
+    bad[-1] ^= 0x01
+    assert peer.feed(bytes(bad)) == [] and peer.counters.rx_bad_crc == 1
+
+
+def test_an_endpoint_hands_out_a_new_message_per_datagram_unless_told_to_reuse():
+    rx, ep, peer = _pair()
+    got = []
+    for _ in range(2):
+        ep.send(MESSAGES[0])
+        got += peer.feed(rx.read(1)[0])
+    assert len(got) == 2 and got[0] is not got[1]

@@ -532,3 +532,53 @@ def test_echo_human_format_and_bad_key_is_a_one_line_error(capsys):
     from offboard.telemetry.zenoh_link import Received
     line = format_line(Received("hexa1", "force", Force(1.5, 10.0, 9.9, NAN, True), 0.0), False)
     assert line == "hexa/hexa1/force t=1.5 f_cmd=10 f_est=9.9 f_true=nan tracking_on=1"
+
+
+def test_queued_without_a_wake_up_the_sender_sleeps_until_woken_then_sends_them_all():
+    with TelemetryPublisher(vehicle_id="batch", listen=[], max_rate_hz=0) as pub:
+        sets = []
+        real_set = pub._wake.set
+        pub._wake.set = lambda: (sets.append(1), real_set())
+        for msg in sample_messages():
+            assert pub.publish(msg, wake=False) is True
+        assert sets == [] and len(pub._q) == len(sample_messages())     # queued, the sender asleep
+        pub.wake()
+        assert sets == [1]
+        assert pub.flush(2.0) and pub.sent == len(sample_messages())
+        pub.wake()                                                      # nothing queued: no wake-up
+        assert sets == [1]
+
+
+def test_the_telemetry_sink_wakes_its_sender_once_per_published_row():
+    """A row of telemetry is five messages: one thread hand-off for the
+    five, on the control thread's time, not one per message."""
+    from offboard.config import load_config
+    from offboard.flight import FlightRecord
+    from offboard.mission import load_scenario
+    from offboard.telemetry.sink import TelemetrySink
+
+    class Recorder:
+        def __init__(self):
+            self.calls = []
+
+        def publish(self, msg, wake=True):
+            self.calls.append(("publish", type(msg).__name__, wake))
+            return True
+
+        def wake(self):
+            self.calls.append(("wake",))
+
+        def close(self):
+            pass
+
+    pub = Recorder()
+    sink = TelemetrySink(load_config(), load_scenario("paper-sim"), publisher=pub)
+    rec = FlightRecord(None, capacity=4)
+    rec.append(0.0, 0, rec.meas[0], rec.ref[0], rec.out[0])
+    sink.on_row(rec, 0)
+    assert [c[0] for c in pub.calls] == ["publish"] * 5 + ["wake"]
+    assert all(c[2] is False for c in pub.calls[:5])
+    assert {c[1] for c in pub.calls[:5]} == {"State", "Force", "Energy", "Rotors", "Status"}
+    pub.calls.clear()
+    sink.on_row(rec, 0)                 # within the decimation period: nothing, and no wake-up
+    assert pub.calls == []
