@@ -761,12 +761,15 @@ class MavlinkEndpoint:
         self.rx_time_ns = time.perf_counter_ns()     # when the bytes left the socket (latency origin)
         tr = self.transport
         items = tr.read(limit)
-        now_ns = time.time_ns() if items else 0
+        now_ns = 0
         for data in items:
             msgs = self.feed(data)
             if msgs:
                 tr.verified(data)
-            self.rx_stamp_ns = getattr(data, "stamp_ns", 0) or now_ns
+            stamp = getattr(data, "stamp_ns", 0)
+            if not stamp:                     # no kernel stamp: the read's time stands for it
+                stamp = now_ns = now_ns or time.time_ns()
+            self.rx_stamp_ns = stamp
             for m in msgs:
                 if cb is not None:
                     try:

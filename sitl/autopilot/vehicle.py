@@ -111,6 +111,8 @@ class Autopilot:
         self._truth_raw = self._truth_ring.view(np.uint8).reshape(_TRUTH_RING, TRUTH.itemsize)
         self._truth_nan = np.full(1, np.nan, TRUTH).view(np.uint8)      # a NaN row's bytes (reset by a byte copy)
         self._truth_key = [None] * _TRUTH_RING
+        self._truth_rows = [self._truth_ring[i, ...] for i in range(_TRUTH_RING)]      # 0-d views, made once
+        self._truth_raw_rows = [self._truth_raw[i] for i in range(_TRUTH_RING)]
         self._truth_i = 0
         self.lockstep_grace_s = lockstep_grace_s
         self.events: list[tuple[float, str]] = []     # (autopilot time s, text)
@@ -481,8 +483,8 @@ class Autopilot:
             old = self._truth_key[i]
             if old is not None:
                 self._truth.pop(old, None)
-            self._truth_raw[i] = self._truth_nan
-            r = self._truth_ring[i, ...]
+            r = self._truth_rows[i]
+            self._truth_raw_rows[i][:] = self._truth_nan
             self._truth_key[i] = now
             self._truth[now] = self.probe.sample_plant(r)
         self._last_publish_wall = time.monotonic()
@@ -499,8 +501,10 @@ class Autopilot:
     def _supervise(self) -> None:
         now = self.now_us()
         pl = self.plant
-        v = pl.ps[3:6]
-        at_rest = pl.on_ground and v[0] * v[0] + v[1] * v[1] + v[2] * v[2] < 0.04
+        at_rest = pl.on_ground
+        if at_rest:
+            vx, vy, vz = pl.ps[3:6].tolist()
+            at_rest = vx * vx + vy * vy + vz * vz < 0.04
         if at_rest:
             if self._landed_since_us is None:
                 self._landed_since_us = now
