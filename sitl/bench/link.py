@@ -1,7 +1,9 @@
 """Link benchmarks (numbers, no asserts): ``python -m sitl.bench.link``.
 
 - ``lockstep_rtf``: the full paper-sim flown in lockstep over UDP on
-  loopback (``hexa sim --transport udp``), real-time factor of the flight.
+  loopback (``hexa sim --transport udp``), real-time factor of the flight
+  (t = 0 to the end: setup apart), wall time per period (both stacks, both
+  sockets, the event loop), and which event loop ran it.
 - ``realtime_250hz``: the plant as a separate process in real time (like a
   Pixhawk on the other end of the link), the app at 250 Hz; state-in ->
   command-out latency in the app (from the ODOMETRY leaving the socket to
@@ -28,6 +30,7 @@ import time
 
 import numpy as np
 
+from offboard.app import eventloop
 from offboard.app.mavlink_link import APP_COMPID, APP_SYSID, MavlinkAutopilotLink
 from offboard.app.session import OffboardApp
 from offboard.config import load_config
@@ -40,8 +43,10 @@ def lockstep_rtf(duration_s: float | None = None) -> dict:
     cfg = load_config()
     sc = load_scenario("paper-sim", [f"scenario.duration_s={duration_s}"] if duration_s else [])
     s = run_sim(cfg, sc, "udp").summary
+    n = int(round(s["sim_time_s"] * s["control_rate_hz"]))
     return {"sim_time_s": s["sim_time_s"], "wall_time_s": s["wall_time_s"], "real_time_factor": s["real_time_factor"],
-            "app_latency_median_us": s["link"]["latency_us"]["median"]}
+            "wall_us_per_period": s["wall_time_s"] / n * 1e6 if n else None, "setup_wall_s": s["setup_wall_s"],
+            "event_loop": eventloop.loop_name(), "app_latency_median_us": s["link"]["latency_us"]["median"]}
 
 
 def whole_process(runs: int = 5) -> dict:
