@@ -244,7 +244,8 @@ class MavlinkAutopilotLink(AutopilotLink):
 
     def _on_odometry(self, m) -> None:
         t_in = self.ep.rx_time_ns
-        if not self._from_target(m):
+        h, tg = m._header, self.target
+        if tg is None or h.srcSystem != tg[0] or h.srcComponent != tg[1]:      # _from_target, every period
             if self.target is not None:
                 self.counters.rx_wrong_target += 1
             return
