@@ -58,6 +58,7 @@ from .params import Params
 
 log = logging.getLogger("hexa.plant")
 
+
 @njit
 def vehicle_period(from_cmd, cmd, curve_k, lam, ps, n_sub, h, q, J, J_inv, M, r_tip, feet, walls, ptruth,
                    ss, sp, noise, x, fields):
