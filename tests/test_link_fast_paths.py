@@ -84,3 +84,29 @@ def test_a_lockstep_flight_is_the_same_flight_on_uvloop_and_on_asyncios_loop(mon
     for name in ("t", "phase", "meas", "ref", "out", "truth"):
         a, b = fast.record.view(name), plain.record.view(name)
         assert a.tobytes() == b.tobytes(), name
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_the_flight_record_holds_the_landing_without_growing():
+    """The rows recorded while the autopilot lands and disarms fit the room
+    the record was given at the start: no copy of the flight while landing."""
+    import offboard.flight as flight
+    grows = []
+    real = flight.FlightRecord._alloc
+
+    def alloc(self, cap):
+        grows.append(cap)
+        real(self, cap)
+
+    cfg, sc = load_config(), load_scenario("paper-sim", ["scenario.duration_s=5"])
+    try:
+        flight.FlightRecord._alloc = alloc
+        res = run_sim(cfg, sc, "udp")
+    finally:
+        flight.FlightRecord._alloc = real
+    s = res.summary
+    assert s["verdict"] == "completed" and s["link"]["app_status"] == "completed"
+    rec = res.record
+    assert rec.n > int(5.0 * 250) + 250            # the flight, the exit hold and landing rows
+    assert grows == [rec.cap]                      # allocated once, at the start

@@ -61,6 +61,7 @@ from .watchdog import DUPLICATE, FRESH, STALE, StateWatchdog
 log = logging.getLogger("hexa.app")
 
 _STREAM_GAP_US = 500_000        # PX4: setpoints further apart than this (< 2 Hz) are no stream
+_LANDING_ROOM_S = 8.0           # s of landing rows the flight record is sized for at the start (it grows beyond)
 
 EXIT_CODES = {"completed": 0, "refused": 2, "failsafe": 3, "lost_control": 3, "aborted": 4, "error": 1}
 
@@ -107,7 +108,11 @@ class OffboardApp:
         self.n_flight = int(round(scenario.duration_s / self.Ts))
         self.loss_of_control = LossOfControl(cfg.safety, scenario, self.Ts)
         ts = truth_source
-        self.rec = FlightRecord(ts.dtype if ts else None, capacity=self.n_flight + int(exit_hold_s / self.Ts) + 64)
+        # room for the landing's rows too (recorded until disarm: a descent and
+        # PX4's auto-disarm, a few seconds), so the record is not regrown --
+        # a copy of the whole flight -- while the vehicle lands
+        self.rec = FlightRecord(ts.dtype if ts else None,
+                                capacity=self.n_flight + int((exit_hold_s + _LANDING_ROOM_S) / self.Ts) + 64)
         n_per = cfg.link.state_timeout_periods
         # a gap of n_per periods in the state clock is lost states; a wall-clock
         # stall_timeout_s without a command sent is a stalled app or link
