@@ -109,6 +109,7 @@ class MavlinkAutopilotLink(AutopilotLink):
     def attach(self, loop) -> None:
         warm_kernels()                         # the decode kernel, before the first state arrives
         self.ep.on_message = self._on_message
+        self.ep.reuse_messages = True          # _on_message keeps no per-period message past its call
         self.ep.attach(loop)
 
     def detach(self) -> None:
@@ -243,7 +244,8 @@ class MavlinkAutopilotLink(AutopilotLink):
 
     def _on_odometry(self, m) -> None:
         t_in = self.ep.rx_time_ns
-        if not self._from_target(m):
+        h, tg = m._header, self.target
+        if tg is None or h.srcSystem != tg[0] or h.srcComponent != tg[1]:      # _from_target, every period
             if self.target is not None:
                 self.counters.rx_wrong_target += 1
             return

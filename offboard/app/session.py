@@ -61,6 +61,7 @@ from .watchdog import DUPLICATE, FRESH, STALE, StateWatchdog
 log = logging.getLogger("hexa.app")
 
 _STREAM_GAP_US = 500_000        # PX4: setpoints further apart than this (< 2 Hz) are no stream
+_LANDING_ROOM_S = 8.0           # s of landing rows the flight record is sized for at the start (it grows beyond)
 
 EXIT_CODES = {"completed": 0, "refused": 2, "failsafe": 3, "lost_control": 3, "aborted": 4, "error": 1}
 
@@ -107,7 +108,11 @@ class OffboardApp:
         self.n_flight = int(round(scenario.duration_s / self.Ts))
         self.loss_of_control = LossOfControl(cfg.safety, scenario, self.Ts)
         ts = truth_source
-        self.rec = FlightRecord(ts.dtype if ts else None, capacity=self.n_flight + int(exit_hold_s / self.Ts) + 64)
+        # room for the landing's rows too (recorded until disarm: a descent and
+        # PX4's auto-disarm, a few seconds), so the record is not regrown --
+        # a copy of the whole flight -- while the vehicle lands
+        self.rec = FlightRecord(ts.dtype if ts else None,
+                                capacity=self.n_flight + int((exit_hold_s + _LANDING_ROOM_S) / self.Ts) + 64)
         n_per = cfg.link.state_timeout_periods
         # a gap of n_per periods in the state clock is lost states; a wall-clock
         # stall_timeout_s without a command sent is a stalled app or link
@@ -176,6 +181,7 @@ class OffboardApp:
         self._prime_last_us = 0
         self._primed = None                  # set once prime_s of autopilot time has been primed
         self._last_prime_wall = 0.0
+        self._rotors_src = self._rotors_view = None     # see _rotors_of
 
     # ------------------------------------------------------------------
         # sinks that show link health (telemetry) ask the app for it
@@ -376,21 +382,23 @@ class OffboardApp:
             if k - self._exit_k0 >= self.exit_hold_periods and not self._land_requested:
                 self._request_land()
         # -- the command goes out first, unless control is lost ----------
-        lost = self.loss_of_control.check(x, out["rotors"]["saturation"])
+        sat, command = self._rotors_of(out)
+        lost = self.loss_of_control.check(x, sat)
+        age_ns = time.time_ns() - stamp if stamp else 0      # the state's age as the command leaves
         if lost:
             self._trip(lost, status="lost_control", what="LOST CONTROL")
-        elif (self.max_state_age_ns is not None and stamp
-              and time.time_ns() - stamp > self.max_state_age_ns):
+        elif self.max_state_age_ns is not None and stamp and age_ns > self.max_state_age_ns:
             st["late"] += 1              # the step itself was held up: this command is stale too
         else:
-            a_ms = (time.time_ns() - stamp) / 1e6 if stamp else float("nan")
-            self.link.send_rotors(tu, out["rotors"]["command"])
+            a_ms = age_ns / 1e6 if stamp else float("nan")
+            self.link.send_rotors(tu, command)
             self._last_cmd_wall = time.monotonic()
             st["state_age_ms"] = a_ms
             if a_ms > st["max_state_age_ms"]:
                 st["max_state_age_ms"] = a_ms
         self.latency.append(time.perf_counter_ns() - t_in)
-        self._ask_clock(tu)
+        if self._ts_last_us is None or tu - self._ts_last_us >= self._ts_period_us or tu < self._ts_last_us:
+            self._ask_clock(tu)
         # -- then the record ------------------------------------------
         truth = None
         if self.truth_source is not None:
@@ -406,6 +414,15 @@ class OffboardApp:
                 s.on_row(rec, i)
             except Exception:  # noqa: BLE001 - a sink never stops the control loop
                 self.sink_errors += 1
+
+    def _rotors_of(self, out):
+        """(``out["rotors"]["saturation"]``, ``out["rotors"]["command"]``):
+        views, made once per outputs record (the controller steps into the
+        same record every period)."""
+        if out is not self._rotors_src:
+            r = out["rotors"]
+            self._rotors_src, self._rotors_view = out, (r["saturation"], r["command"])
+        return self._rotors_view
 
     def _feed_age(self) -> None:
         """The measured age to the controller's prediction (controller.latency_source)."""

@@ -443,24 +443,39 @@ _ACT_SIZE = _ACT.unpacker.size
 _MCRF4XX = getattr(mavlink2, "mcrf4xx", None)     # fastcrc's, when pymavlink found it
 
 
+_EXTRA = [bytes((i,)) for i in range(256)]       # a CRC_EXTRA as the one byte the CRC runs on last
+_CRC = struct.Struct("<H")
+
+
 def _crc(buf, extra: int) -> int:
-    """MAVLink's CRC-16/MCRF4XX over buf and the message's CRC_EXTRA."""
+    """MAVLink's CRC-16/MCRF4XX over buf (any bytes-like) and the message's CRC_EXTRA."""
     if _MCRF4XX is not None:
-        return _MCRF4XX(bytes(buf) + bytes((extra,)), 0xFFFF)
-    c = mavlink2.x25crc(buf)
-    c.accumulate(bytes((extra,)))
+        return _MCRF4XX(_EXTRA[extra], _MCRF4XX(buf, 0xFFFF))    # the CRC runs on: no joined copy
+    c = mavlink2.x25crc(bytes(buf))
+    c.accumulate(_EXTRA[extra])
     return c.crc
 
 
-def _decode_odometry(payload: bytes):
+def _decode_odometry(payload: bytes, m=None):
+    """The message of ``payload``; into ``m`` (an ODOMETRY message to reuse) if given."""
     t = _ODOM.unpacker.unpack(payload.ljust(_ODOM_SIZE, b"\0"))
-    return _ODOM(t[0], t[56], t[57], t[1], t[2], t[3], list(t[4:8]), t[8], t[9], t[10], t[11], t[12], t[13],
-                 list(t[14:35]), list(t[35:56]), t[58], t[59], t[60])
+    if m is None:
+        return _ODOM(t[0], t[56], t[57], t[1], t[2], t[3], list(t[4:8]), t[8], t[9], t[10], t[11], t[12], t[13],
+                     list(t[14:35]), list(t[35:56]), t[58], t[59], t[60])
+    m.time_usec, m.frame_id, m.child_frame_id, m.x, m.y, m.z = t[0], t[56], t[57], t[1], t[2], t[3]
+    m.q, m.vx, m.vy, m.vz = list(t[4:8]), t[8], t[9], t[10]
+    m.rollspeed, m.pitchspeed, m.yawspeed = t[11], t[12], t[13]
+    m.pose_covariance, m.velocity_covariance = list(t[14:35]), list(t[35:56])
+    m.reset_counter, m.estimator_type, m.quality = t[58], t[59], t[60]
+    return m
 
 
-def _decode_actuator(payload: bytes):
+def _decode_actuator(payload: bytes, m=None):
     t = _ACT.unpacker.unpack(payload.ljust(_ACT_SIZE, b"\0"))
-    return _ACT(t[0], t[9], t[10], t[11], list(t[1:9]))
+    if m is None:
+        return _ACT(t[0], t[9], t[10], t[11], list(t[1:9]))
+    m.time_usec, m.group_mlx, m.target_system, m.target_component, m.controls = t[0], t[9], t[10], t[11], list(t[1:9])
+    return m
 
 
 _odom_rest = [None, None, None, b""]     # covariances and tail last encoded, and their bytes
@@ -480,9 +495,12 @@ def _payload_odometry(m) -> bytes:
     return head + c[3]
 
 
-def _decode_timesync(payload: bytes):
+def _decode_timesync(payload: bytes, m=None):
     t = _TSYNC.unpacker.unpack(payload.ljust(_TSYNC.unpacker.size, b"\0"))
-    return _TSYNC(*t)
+    if m is None:
+        return _TSYNC(*t)
+    m.tc1, m.ts1 = t
+    return m
 
 
 def _payload_timesync(m) -> bytes:
@@ -588,6 +606,11 @@ class MavlinkEndpoint:
         # completed by the next datagram's bytes (it would swallow them)
         self._datagrams = bool(getattr(transport, "datagrams", False))
         transport.watch_foreign(self._on_foreign)
+        # the per-period messages decoded into one object per type, reused:
+        # for a consumer that never keeps a message past its callback (the
+        # app's link, the plant's server); off: a new object per message
+        self.reuse_messages = False
+        self._reused: dict[int, object] = {}
 
     def _on_foreign(self, addr, nbytes: int) -> None:
         self.counters.rx_foreign += 1
@@ -612,8 +635,8 @@ class MavlinkEndpoint:
                 n -= 1
             mid = msg.id
             head = _HDR.pack(253, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
-            body = head + payload[:n]
-            buf = body + struct.pack("<H", _crc(body[1:], msg.crc_extra))
+            body = head + (payload if n == len(payload) else payload[:n])
+            buf = body + _CRC.pack(_crc(memoryview(body)[1:], msg.crc_extra))
         else:
             buf = msg.pack(mav)
         mav.seq = (mav.seq + 1) & 0xFF
@@ -638,12 +661,23 @@ class MavlinkEndpoint:
         c = self.counters
         c.rx_bytes += len(data)
         nb = len(data)
+        # (a datagram endpoint's parser is empty between datagrams: see below)
         if nb >= 12 and data[0] == 253 and not self.signing and nb == data[1] + 12 and data[2] == 0 \
-                and self.mav.buf_len() == 0:
-            fast = _FAST_DECODE.get(data[7] | (data[8] << 8) | (data[9] << 16))
-            if fast is not None and data[-2] | (data[-1] << 8) == _crc(data[1:-2], fast[1]):
-                m = fast[0](data[10:-2])
-                m._header = mavlink2.MAVLink_header(m.id, 0, data[3], data[1], data[4], data[5], data[6])
+                and (self._datagrams or self.mav.buf_len() == 0):
+            mid = data[7] | (data[8] << 8) | (data[9] << 16)
+            fast = _FAST_DECODE.get(mid)
+            if fast is not None and data[-2] | (data[-1] << 8) == _crc(memoryview(data)[1:-2], fast[1]):
+                if self.reuse_messages:
+                    m = self._reused.get(mid)
+                    if m is None:
+                        m = self._reused[mid] = fast[0](data[10:-2])
+                    else:
+                        fast[0](data[10:-2], m)
+                    h = m._header
+                    h.compat_flags, h.mlen, h.seq, h.srcSystem, h.srcComponent = data[3], data[1], data[4], data[5], data[6]
+                else:
+                    m = fast[0](data[10:-2])
+                    m._header = mavlink2.MAVLink_header(m.id, 0, data[3], data[1], data[4], data[5], data[6])
                 m._msgbuf = data
                 m._signed = False
                 c.rx_packets += 1
@@ -727,12 +761,15 @@ class MavlinkEndpoint:
         self.rx_time_ns = time.perf_counter_ns()     # when the bytes left the socket (latency origin)
         tr = self.transport
         items = tr.read(limit)
-        now_ns = time.time_ns() if items else 0
+        now_ns = 0
         for data in items:
             msgs = self.feed(data)
             if msgs:
                 tr.verified(data)
-            self.rx_stamp_ns = getattr(data, "stamp_ns", 0) or now_ns
+            stamp = getattr(data, "stamp_ns", 0)
+            if not stamp:                     # no kernel stamp: the read's time stands for it
+                stamp = now_ns = now_ns or time.time_ns()
+            self.rx_stamp_ns = stamp
             for m in msgs:
                 if cb is not None:
                     try:
