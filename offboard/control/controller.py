@@ -222,25 +222,20 @@ def _scale_id_solve(cs, M, R, ridge, common_ridge, lim_t, sag, median_prior, dra
             # rho t: the scales' error at t = 0 is that much less
             eps = vxy / vxx - th[12] * cs.id_yaw_stxx / cs.id_yaw_sxx
     cs.id_common_yaw = eps
+    # the scales' common level d the data cannot give: read from the yaw
+    # torques, or the median rotor put on its curve; moved into the constant
+    d = np.nan
     if not np.isnan(eps):
-        e = th[6:12].copy()
         d = 0.0
         for j in range(6):
-            d += e[j] / 6.0
+            d += th[6 + j] / 6.0
         d -= eps
-        for j in range(6):
-            th[6 + j] = e[j] - d
-        for i in range(6):
-            acc = 0.0
-            for j in range(6):
-                acc += M[i, j] * cs.id_sl[j] / n
-            th[i] += d * acc
     elif median_prior:
-        e = th[6:12].copy()
-        es = np.sort(e)
+        es = np.sort(th[6:12].copy())
         d = 0.5 * (es[2] + es[3])
+    if not np.isnan(d):
         for j in range(6):
-            th[6 + j] = e[j] - d
+            th[6 + j] = th[6 + j] - d
         for i in range(6):
             acc = 0.0
             for j in range(6):
