@@ -300,7 +300,7 @@ def _predict(cs, model, sp, n_back, p, R, T):
     w = T[:3].copy()
     vb = T[3:].copy()
     Jw = mv(J, w)
-    Ji = _inv3(J)
+    Ji = model.J_inv
     lt = cs.learnt_torque_Nm
     lf = cs.learnt_force_N
     ext = cs.ext_wrench_prev
@@ -331,7 +331,7 @@ def _predict(cs, model, sp, n_back, p, R, T):
 
 
 @njit
-def _booking_twist(cs, J, m, Ts, n_back, Po, dgo, fo, T, Tb):
+def _booking_twist(cs, Ji, m, Ts, n_back, Po, dgo, fo, T, Tb):
     """The twist both ports -- the tank port and the damper -- are booked
     ahead on (``Tb``, filled): the law's
     predicted twist ``T``, corrected for the external wrench the prediction
@@ -345,8 +345,8 @@ def _booking_twist(cs, J, m, Ts, n_back, Po, dgo, fo, T, Tb):
     the ``n_back`` predicted periods as a constant momentum rate (first
     order in the difference).  The law itself keeps the filtered estimate
     (it needs no noisy input); the booking only moves the tank's debit
-    earlier in time, so any estimate of the twist is inside the argument."""
-    Ji = _inv3(J)
+    earlier in time, so any estimate of the twist is inside the argument.
+    ``Ji``: the inverse inertia."""
     h = n_back * Ts
     dW = np.empty(6)
     for i in range(6):
@@ -511,7 +511,7 @@ def controller_step(cs, meas, ref, sp, model, out):
             # shortfall over L instead of the ports' whole work.
             ea = 0.0
             da = 0.0
-            _booking_twist(cs, J, m, Ts, n_back, Po, dgo, fo, T, Tb)
+            _booking_twist(cs, model.J_inv, m, Ts, n_back, Po, dgo, fo, T, Tb)
             for i in range(6):
                 dtp = 0.5 * Ts * (cs.twist_book_prev[i] + Tb[i])
                 ea += cs.port_wrench[i] * dtp
@@ -942,6 +942,7 @@ class Controller:
                                                  c.allocation_weights, v.rotor_min_thrust_N)
         mo = self.model = rc.new(rc.MODEL)
         mo["J"] = np.diag(np.asarray(v.inertia_kg_m2, float))
+        mo["J_inv"] = _inv3(mo["J"])
         mo["r_tip"] = np.asarray(v.tool_offset_m, float)
         mo["Kt"] = as_matrix(c.stiffness_translational_N_m)
         mo["Go"] = co_stiffness(as_matrix(c.stiffness_rotational_Nm_rad))

@@ -111,6 +111,7 @@ PARAMETERS = np.dtype([
 #: The vehicle model and the matrix gains, fixed shapes.
 MODEL = np.dtype([
     ("J", F8, (3, 3)),          # kg m^2, inertia about the CoM, body FRD (eq. 5)
+    ("J_inv", F8, (3, 3)),      # its inverse (the latency prediction and its booking)
     ("r_tip", F8, 3),           # m, end-effector E from the CoM, body FRD
     ("Kt", F8, (3, 3)),         # N/m, translational stiffness K_t (12)
     ("Go", F8, (3, 3)),         # N m, rotational co-stiffness G_o = 1/2 tr(K_R) I - K_R (ERRATA 12/13)
