@@ -400,6 +400,15 @@ def gust_table(std_m_s: float, period_s: float, seed: int) -> np.ndarray:
 # ---------------------------------------------------------------------------
 # Python facade used by the plant runner, the autopilot and the tests
 
+def rotor_factors(vehicle) -> np.ndarray:
+    """Each true rotor's thrust relative to the thrust curve at full battery
+    (a PlantConfig: the spread times the weak rotor's factor)."""
+    k = np.asarray(vehicle.rotor_thrust_factors, float).copy()
+    if vehicle.weak_rotor:
+        k[vehicle.weak_rotor - 1] *= vehicle.weak_rotor_factor
+    return k
+
+
 FEET_FRD = np.array([[0.15, 0.15, 0.12], [0.15, -0.15, 0.12], [-0.15, 0.15, 0.12], [-0.15, -0.15, 0.12]])
 
 
@@ -432,9 +441,7 @@ class Plant:
         self.q[Q_GMU] = sim.ground_friction
         self.q[Q_JMIN_INV] = 1.0 / float(np.min(np.linalg.eigvalsh(self.J)))
         self.q[Q_COM:Q_COM + 3] = vehicle.com_offset_m
-        k = np.asarray(vehicle.rotor_thrust_factors, float).copy()
-        if vehicle.weak_rotor:
-            k[vehicle.weak_rotor - 1] *= vehicle.weak_rotor_factor
+        k = rotor_factors(vehicle)
         self.q[Q_KROT:Q_KROT + 6] = k
         self.q[Q_SAG] = vehicle.battery_sag_per_min / 60.0
         self.q[Q_COM_ON] = 1.0 if any(vehicle.com_offset_m) else 0.0

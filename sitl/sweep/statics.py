@@ -20,6 +20,7 @@ import numpy as np
 from offboard.airframe import allocation_matrix
 from offboard.flight import true_vehicle
 from offboard.geometry import euler_to_rot
+from sitl.physics.vehicle import rotor_factors
 
 #: N, slack on the rotor limits (a thrust this close to a limit counts as inside)
 LIMIT_EPS_N = 1e-6
@@ -39,9 +40,7 @@ def contact_statics(cfg, sc) -> dict:
     ``feasible`` is None when nothing is tracked."""
     v = true_vehicle(cfg, sc)
     M = allocation_matrix(math.radians(v.tilt_deg), v.arm_length_m, v.drag_ratio_m, np.asarray(v.spin, float))
-    k = np.asarray(v.rotor_thrust_factors, float).copy()
-    if v.weak_rotor:
-        k[v.weak_rotor - 1] *= v.weak_rotor_factor
+    k = rotor_factors(v)
     sag = max(0.0, 1.0 - v.battery_sag_per_min / 60.0 * float(sc.duration_s))   # the flight's weakest moment
     lam_hi = v.rotor_max_thrust_N * k * sag
     lam_lo = float(v.rotor_min_thrust_N)
