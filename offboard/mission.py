@@ -218,7 +218,8 @@ class Mission:
         i = self.phase_index(t)
         ph = self.phases[i]
         r = self.ref if out is None else out
-        if ph.ramp_s > 0 and i > 0 and t - ph.t0_s < ph.ramp_s:
+        in_ramp = ph.ramp_s > 0 and i > 0 and t - ph.t0_s < ph.ramp_s
+        if in_ramp:
             s = (t - ph.t0_s) / ph.ramp_s
             p0, p1 = self.pos[i - 1], self.pos[i]
             r["command_position"] = p0 + s * (p1 - p0)
@@ -226,7 +227,7 @@ class Mission:
             r["command_position"] = self.pos[i]
         r["command_rotation"] = self.rot[i]
         ex = self.excitation[i]
-        if ex is not None and not (ph.ramp_s > 0 and i > 0 and t - ph.t0_s < ph.ramp_s):
+        if ex is not None and not in_ramp:
             d = excitation_offset(ex, t - ph.t0_s)
             r["command_position"] = self.pos[i] + d[:3]
             if d[3] or d[4] or d[5]:
