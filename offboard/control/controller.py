@@ -580,7 +580,7 @@ def controller_step(cs, meas, ref, sp, model, out):
         # learning below corrects what the sag model misses)
         kb = max(0.5, 1.0 - cs.id_sag_1_s * cs.id_t)
         for j in range(6):
-            cs.thrust_scale_delta[j] = cs.id_scale0[j] * kb * (1.0 + cs.id_common) * (1.0 + cs.id_rotor[j]) - 1.0
+            cs.thrust_scale_delta[j] = cs.id_scale0[j] * kb * (1.0 + cs.id_common) - 1.0
 
     # -- model-error learning (tool free) -------------------------------------
     # What the estimate shows in free flight is the model's error (mass,
@@ -756,68 +756,7 @@ def controller_step(cs, meas, ref, sp, model, out):
                 a1 += A[1, j]
                 a2 += A[2, j]
             na = a0 * a0 + a1 * a1 + a2 * a2
-            # ... and one rotor beside it: a weak rotor the free flight
-            # under-read (its hover deficit went into W_l) shows once the push
-            # moves its thrust (rotors 2/5 down, 3/6 up by ~3 N at 8 N), as a
-            # tip moment along its own column that the common one cannot
-            # explain.  Which rotor: the one whose column, with the common
-            # one, leaves the smallest residual of the low-passed moment;
-            # only when it explains clearly more than the common factor alone.
-            mf = cs.tip_moment_f
-            for i in range(3):
-                mf[i] += ks * (me[i] - mf[i])
-            jb = -1
-            Ar = np.zeros((3, 6))
-            if sp.scale_rotor_gain > 0.0 and na > 1e-6:
-                mm2 = mf[0] * mf[0] + mf[1] * mf[1] + mf[2] * mf[2]
-                p0 = a0 * mf[0] + a1 * mf[1] + a2 * mf[2]
-                r_common = mm2 - p0 * p0 / na
-                r_best = r_common * sp.scale_rotor_ratio * sp.scale_rotor_ratio
-                for j in range(6):
-                    # its column: what a scale change does now that W_l holds
-                    # the free-flight window's share (lambda_j - mean lambda_j)
-                    dl = lam_d[j] - cs.id_sl[j] / max(cs.id_n, 1.0)
-                    if abs(dl) < sp.scale_rotor_min_N:
-                        continue               # its thrust has not moved: the moment tells nothing of it
-                    for i in range(3):
-                        Ar[i, j] = A[i, j] * dl / lam_d[j] if lam_d[j] > 1e-9 else 0.0
-                    b = Ar[0, j] * Ar[0, j] + Ar[1, j] * Ar[1, j] + Ar[2, j] * Ar[2, j]
-                    c01 = a0 * Ar[0, j] + a1 * Ar[1, j] + a2 * Ar[2, j]
-                    det = na * b - c01 * c01
-                    if det <= 1e-6 * na * b:
-                        continue               # its column is the common one's (no information apart)
-                    pj = Ar[0, j] * mf[0] + Ar[1, j] * mf[1] + Ar[2, j] * mf[2]
-                    # residual of the 2-column least squares [common, rotor j]
-                    rj = mm2 - (b * p0 * p0 - 2.0 * c01 * p0 * pj + na * pj * pj) / det
-                    if rj < r_best:
-                        r_best = rj
-                        jb = j
-            if jb >= 0:
-                # Gauss-Newton step of both on the instantaneous moment
-                b = Ar[0, jb] * Ar[0, jb] + Ar[1, jb] * Ar[1, jb] + Ar[2, jb] * Ar[2, jb]
-                c01 = a0 * Ar[0, jb] + a1 * Ar[1, jb] + a2 * Ar[2, jb]
-                det = na * b - c01 * c01
-                p0 = a0 * me[0] + a1 * me[1] + a2 * me[2]
-                pj = Ar[0, jb] * me[0] + Ar[1, jb] * me[1] + Ar[2, jb] * me[2]
-                g = (b * p0 - c01 * pj) / det
-                d = (na * pj - c01 * p0) / det
-                if sp.scale_common_gain > 0.0:
-                    cs.id_common = min(SCALE_MAX, max(-SCALE_MAX, cs.id_common + sp.scale_common_gain * ks * g * (1.0 + cs.id_common)))
-                r1 = cs.id_rotor[jb]
-                r2 = min(SCALE_MAX, max(-SCALE_MAX, r1 + sp.scale_rotor_gain * ks * d * (1.0 + r1)))
-                cs.id_rotor[jb] = r2
-                # the scale's shift moves the window's hover share between the
-                # scale and W_l, as the solve does (a shift ds of s_j moves
-                # ds M_j mean lambda_j): W_l is booked through the tank port
-                ds = (r2 - r1) / (1.0 + r1) * (1.0 + cs.thrust_scale_delta[jb]) * cs.id_sl[jb] / max(cs.id_n, 1.0)
-                fb = np.empty(3)
-                for i in range(3):
-                    cs.learnt_torque_Nm[i] -= ds * M[i, jb]
-                    fb[i] = M[3 + i, jb]
-                fI = mv(R, fb)
-                for i in range(3):
-                    cs.learnt_force_N[i] -= ds * fI[i]
-            elif na > 1e-6 and sp.scale_common_gain > 0.0:
+            if na > 1e-6 and sp.scale_common_gain > 0.0:
                 g = (a0 * me[0] + a1 * me[1] + a2 * me[2]) / na
                 cs.id_common = min(SCALE_MAX, max(-SCALE_MAX, cs.id_common + sp.scale_common_gain * ks * g * (1.0 + cs.id_common)))
         elif nA > 1e-6:
@@ -1051,9 +990,6 @@ class Controller:
         sp["scale_tc_s"] = c.thrust_scale_time_constant_s
         sp["scale_id_ridge_N2"] = c.thrust_scale_identification_ridge_N2
         sp["scale_common_gain"] = c.thrust_scale_common_gain
-        sp["scale_rotor_gain"] = c.thrust_scale_rotor_gain
-        sp["scale_rotor_ratio"] = c.thrust_scale_rotor_ratio
-        sp["scale_rotor_min_N"] = c.thrust_scale_rotor_min_change_N
         sp["sag_id"] = 1.0 if c.battery_sag_identification else 0.0
         sp["scale_id_common_ridge"] = c.thrust_scale_identification_common_ridge
         sp["median_prior"] = 1.0 if c.thrust_scale_median_prior else 0.0

@@ -99,9 +99,6 @@ PARAMETERS = np.dtype([
     ("learn_max_Nm", F8),             # N m, bound of the learnt torque
     ("scale_id_ridge_N2", F8),        # N^2, ridge per sample of the free-flight thrust-scale identification (0: off)
     ("scale_common_gain", F8),        # 1, gain of the in-contact common-scale correction after the identification (0: off)
-    ("scale_rotor_gain", F8),         # 1, gain of the in-contact one-rotor correction beside the common one (0: off)
-    ("scale_rotor_min_N", F8),        # N, a rotor is a candidate for it only once its thrust moved this far from the free-flight window's mean
-    ("scale_rotor_ratio", F8),        # 1, the one-rotor fit must leave at most this share of the common-only fit's residual tip moment
     ("median_prior", FLAG),           # 1: the identified scales' common level puts the median rotor on the thrust curve
     ("drag_id", FLAG),                # 1: the identification fits a drag term linear in the body velocity
     ("yaw_common", FLAG),             # 1: the scales' common level is read from the yaw torques of the tare manoeuvre when it turned the vehicle enough
@@ -185,8 +182,6 @@ STATE = np.dtype([
     ("id_common_yaw", F8),          # 1, the scales' mean error read from the yaw torques (NaN: not enough yaw excitation)
     ("id_scale0", F8, 6),           # 1, identified thrust scale of each rotor at t = 0
     ("id_common", F8),              # 1, common thrust-scale correction learnt in contact (tip moment) after the identification
-    ("id_rotor", F8, 6),            # 1, per-rotor thrust-scale correction learnt in contact: the one rotor whose tip moment explains what the common factor cannot
-    ("tip_moment_f", F8, 3),        # N m, the estimate's moment about the tool tip, low-passed (time constant thrust_scale_time_constant_s): picks that rotor
     ("id_sag_1_s", F8),             # 1/s, identified battery sag: every scale falls by this fraction per second
     ("saturated_prev", FLAG),       # 1: the last allocation saturated or the tracking wrench was scaled
     ("wrench_history", F8, (HISTORY, 6)),  # delivered control wrench of the last HISTORY periods (ring), body
