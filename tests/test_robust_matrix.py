@@ -35,16 +35,17 @@ def test_the_fault_matrix_flies_every_target_combination_and_the_holdout_other_s
     assert len(spreads(tune)) == 3 and not spreads(tune) & spreads(hold)     # held-out spreads never tuned on
 
 
-def _static_rotor_thrusts(mass_kg, com_m, push_N):
-    """True rotor thrusts that hold the vehicle level against the wall with
-    push_N along body x at the tool tip (the allocation matrix is square:
-    the answer is unique, whatever the controller does)."""
+def _static_rotor_thrusts(mass_kg, com_m, push_N, R=np.eye(3)):
+    """True rotor thrusts that hold the vehicle still at attitude R (body ->
+    NED; level by default) against the wall (normal: NED +x) with push_N at
+    the tool tip (the allocation matrix is square: the answer is unique,
+    whatever the controller does)."""
     cfg = load_config()
     v, c = cfg.vehicle, cfg.controller
     a = Airframe.from_params(v.tilt_deg, v.arm_length_m, v.drag_ratio_m, v.spin, v.rotor_max_thrust_N,
                              v.thrust_curve_k, c.allocation_weights, v.rotor_min_thrust_N)
-    fg = np.array([0.0, 0.0, mass_kg * v.gravity_m_s2])
-    fc = np.array([-push_N, 0.0, 0.0])
+    fg = R.T @ np.array([0.0, 0.0, mass_kg * v.gravity_m_s2])
+    fc = R.T @ np.array([-push_N, 0.0, 0.0])
     tau = np.cross(com_m, fg) + np.cross(np.asarray(v.tool_offset_m, float), fc)
     return np.linalg.solve(a.M, -np.r_[tau, fg + fc])
 
@@ -112,3 +113,38 @@ def test_the_sweep_labels_every_push_the_true_vehicle_cannot_hold_level_as_infea
     for c in make_cases(load_spec("fault-matrix")):
         st = contact_statics(effective_config(cfg, c.scenario), c.scenario)
         assert st["feasible"] is (c.values["mass_error"] > 0), (c.id, st)
+
+
+def _rotation_angle_deg(R):
+    return np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+@pytest.mark.parametrize("com", [[0.02, 0.0, 0.0], [-0.02, 0.0, 0.0], [0.0, 0.02, 0.0], [0.0, -0.02, 0.0]])
+def test_the_lighter_vehicle_could_push_8_N_tilted_a_few_degrees_and_no_smaller_tilt_would_do(com):
+    """The lighter corner is outside the envelope of a LEVEL push only: the
+    statics' smallest tilt (a rotation of the body in its own frame, the tip
+    a point contact) is a few degrees.  Checked with this file's own
+    allocation: at the reported tilt every true rotor is within [0, max];
+    at every attitude on a 0.1 deg roll/pitch grid with a smaller tilt (by
+    more than the search's resolution) one is not."""
+    from offboard.geometry import rot_x, rot_y
+    from offboard.mission import effective_config
+    from sitl.sweep.statics import contact_statics
+    cfg = load_config()
+    sc = load_scenario("paper-experiment", ["scenario.plant.mass_kg=1.36", f"scenario.plant.com_offset_m={com}"])
+    st = contact_statics(effective_config(cfg, sc), sc)
+    assert st["feasible"] is False and 0.3 < st["tilt_deg"] < 3.0, st      # measured 0.62-2.65 deg
+    lam_max = cfg.vehicle.rotor_max_thrust_N
+    r, p = np.radians(st["tilt_roll_pitch_deg"])
+    R = rot_y(p) @ rot_x(r)
+    assert _rotation_angle_deg(R) == pytest.approx(st["tilt_deg"], abs=1e-6)
+    lam = _static_rotor_thrusts(1.36, np.array(com), 8.0, R)
+    assert lam.min() >= -1e-6 and lam.max() <= lam_max, lam
+    assert np.allclose(lam, st["tilt_thrust_N"], atol=1e-9)
+    g = np.radians(np.arange(-3.0, 3.0001, 0.1))
+    for rr in g:
+        for pp in g:
+            Rg = rot_y(pp) @ rot_x(rr)
+            if _rotation_angle_deg(Rg) < st["tilt_deg"] - 0.05:
+                lg = _static_rotor_thrusts(1.36, np.array(com), 8.0, Rg)
+                assert lg.min() < 0.0 or lg.max() > lam_max, (np.degrees([rr, pp]), lg)

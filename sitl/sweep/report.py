@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from sitl.sweep.spec import PARAMS
+from sitl.sweep.statics import MAX_TILT_DEG
 
 VERDICT_COLOURS = {"ok": "#2ca02c", "active": "#d62728", "unstable": "#9467bd",
                    "tank out": "#ff7f0e", "error": "#000000"}
@@ -97,6 +98,12 @@ def tracking_lines(res) -> list[str]:
         out.append(f"  feasible by statics: {sum(bool(v.get('tracks')) for v in fe)}/{len(fe)} <= {bound:g} N"
                    f"   infeasible (a rotor outside its limits at the commanded attitude and force): {len(inf)}"
                    f" ({sum(bool(v.get('tracks')) for v in inf)} of them <= {bound:g} N anyway)")
+        tilts = [v["statics"].get("tilt_deg") for v in inf if v.get("statics")]
+        if inf:
+            ok_t = [t for t in tilts if t is not None]
+            span = f", tilt median {np.median(ok_t):.2f} deg, largest {max(ok_t):.2f} deg" if ok_t else ""
+            out.append(f"    of the infeasible, feasible at a small tilt from the commanded attitude (statics, "
+                       f"<= {MAX_TILT_DEG:g} deg): {len(ok_t)}/{len(inf)}{span}")
     return out
 
 

@@ -10,7 +10,14 @@ that force at that attitude.  Such a run is outside the envelope of the
 operator's attitude, and a sweep reports it apart (``hexa sweep``'s
 "feasible" line).  Not counted: wall friction (the controller does not
 command it), gusts, accelerations.  Harness-side: it reads the plant's
-truth, which the flight stack never sees."""
+truth, which the flight stack never sees.
+
+Beside the commanded attitude, the smallest TILT of the body away from it
+(roll/pitch in the body frame, the tool tip a frictionless point contact:
+the wall's force stays along its normal, the weight along NED down) at
+which the same push is feasible: how far the vehicle would have to give
+attitude for the force (``tilt_deg``; 0 when feasible as commanded, None
+when no tilt up to MAX_TILT_DEG is)."""
 from __future__ import annotations
 
 import math
@@ -24,6 +31,10 @@ from sitl.physics.vehicle import rotor_factors
 
 #: N, slack on the rotor limits (a thrust this close to a limit counts as inside)
 LIMIT_EPS_N = 1e-6
+#: deg, the largest tilt from the commanded attitude the search looks at
+MAX_TILT_DEG = 10.0
+#: deg, grid step of the tilt search (then refined to a tenth of it around the best)
+TILT_STEP_DEG = 0.25
 
 
 def peak_force_N(ph) -> float:
@@ -68,6 +79,11 @@ def contact_statics(cfg, sc) -> dict:
         row = {"phase": ph.name, "force_N": F, "thrust_N": [float(x) for x in lam],
                "feasible": bool(np.all(viol <= LIMIT_EPS_N)), "worst_rotor": j + 1,
                "worst_thrust_N": float(lam[j]), "worst_limit_N": float(lam_lo if below[j] >= above[j] else lam_hi[j])}
+        if row["feasible"]:
+            row.update(tilt_deg=0.0, tilt_roll_pitch_deg=[0.0, 0.0], tilt_thrust_N=row["thrust_N"])
+        else:
+            row.update(smallest_feasible_tilt(M, R, v.mass_kg * v.gravity_m_s2, F, d, com, r_tip, f_drag_ned,
+                                              lam_lo, lam_hi))
         if worst is None or (worst["feasible"] and not row["feasible"]) or \
                 (worst["feasible"] == row["feasible"] and viol[j] > worst["_viol"]):
             worst = dict(row, _viol=float(viol[j]))
@@ -75,6 +91,61 @@ def contact_statics(cfg, sc) -> dict:
         return {"feasible": None}
     worst.pop("_viol")
     return worst
+
+
+def tilted_thrusts(M, R, weight_N, F, d, com, r_tip, f_drag_ned, roll_deg, pitch_deg):
+    """Rotor thrusts (N, one row per tilt) holding the body still at
+    R rot_y(pitch) rot_x(roll) -- the commanded attitude R tilted in its own
+    frame -- with F newtons along the wall normal d (NED) at the tool tip,
+    the weight and the steady drag."""
+    roll = np.radians(np.asarray(roll_deg, float).reshape(-1))
+    pitch = np.radians(np.asarray(pitch_deg, float).reshape(-1))
+    cr, sr, cp, sp = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch)
+    n = roll.shape[0]
+    T = np.zeros((n, 3, 3))                     # rot_y(pitch) @ rot_x(roll)
+    T[:, 0, 0], T[:, 0, 1], T[:, 0, 2] = cp, sp * sr, sp * cr
+    T[:, 1, 1], T[:, 1, 2] = cr, -sr
+    T[:, 2, 0], T[:, 2, 1], T[:, 2, 2] = -sp, cp * sr, cp * cr
+    Rt = np.einsum("ij,njk->nik", R, T)         # body -> NED, tilted
+    to_body = lambda w: np.einsum("nji,j->ni", Rt, np.asarray(w, float))   # R^T w
+    f_g = to_body([0.0, 0.0, weight_N])
+    f_c = -F * to_body(np.asarray(d, float) / np.linalg.norm(d))
+    f_d = to_body(f_drag_ned)
+    tau = np.cross(com, f_g) + np.cross(r_tip, f_c)
+    rhs = -np.concatenate([tau, f_g + f_c + f_d], axis=1)
+    return np.linalg.solve(M, rhs.T).T
+
+
+def _tilt_angle_deg(roll_deg, pitch_deg):
+    """deg, the angle of the rotation rot_y(pitch) rot_x(roll)."""
+    c = np.cos(np.radians(roll_deg)) * np.cos(np.radians(pitch_deg))
+    return np.degrees(np.arccos(np.clip((c + np.cos(np.radians(roll_deg)) + np.cos(np.radians(pitch_deg)) - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def smallest_feasible_tilt(M, R, weight_N, F, d, com, r_tip, f_drag_ned, lam_lo, lam_hi) -> dict:
+    """The smallest tilt (deg) from the commanded attitude at which the push
+    is feasible, searched on a roll/pitch grid (TILT_STEP_DEG, up to
+    MAX_TILT_DEG) and refined around the best point; None when none is."""
+    def search(r0, p0, half, step):
+        g = np.arange(-half, half + 0.5 * step, step)
+        rr, pp = np.meshgrid(r0 + g, p0 + g, indexing="ij")
+        rr, pp = rr.reshape(-1), pp.reshape(-1)
+        lam = tilted_thrusts(M, R, weight_N, F, d, com, r_tip, f_drag_ned, rr, pp)
+        ok = np.all((lam >= lam_lo - LIMIT_EPS_N) & (lam <= lam_hi + LIMIT_EPS_N), axis=1)
+        ang = _tilt_angle_deg(rr, pp)
+        ok &= ang <= MAX_TILT_DEG + 1e-9
+        if not ok.any():
+            return None
+        k = int(np.argmin(np.where(ok, ang, np.inf)))
+        return float(ang[k]), float(rr[k]), float(pp[k]), lam[k]
+    best = search(0.0, 0.0, MAX_TILT_DEG, TILT_STEP_DEG)
+    if best is None:
+        return {"tilt_deg": None, "tilt_roll_pitch_deg": None, "tilt_thrust_N": None}
+    fine = search(best[1], best[2], TILT_STEP_DEG, TILT_STEP_DEG / 10.0)
+    if fine is not None and fine[0] < best[0]:
+        best = fine
+    return {"tilt_deg": best[0], "tilt_roll_pitch_deg": [best[1], best[2]],
+            "tilt_thrust_N": [float(x) for x in best[3]]}
 
 
 def statics_reason(st: dict) -> str:
@@ -85,5 +156,11 @@ def statics_reason(st: dict) -> str:
     if st["feasible"]:
         return f"feasible by statics: {at} every rotor within its limits (lowest margin rotor {st['worst_rotor']} at {st['worst_thrust_N']:.2f} N)"
     side = "at least" if st["worst_thrust_N"] < st["worst_limit_N"] else "at most"
+    tilt = st.get("tilt_deg")
+    if tilt is None:
+        at_tilt = f"; no tilt up to {MAX_TILT_DEG:g} deg makes it feasible"
+    else:
+        r, p = st["tilt_roll_pitch_deg"]
+        at_tilt = f"; feasible tilted {tilt:.2f} deg from it (roll {r:+.2f}, pitch {p:+.2f} deg)"
     return (f"infeasible by statics (true mass, CoM, rotor factors, sag, wind): {at} rotor {st['worst_rotor']} "
-            f"would need {st['worst_thrust_N']:+.2f} N, it can give {side} {st['worst_limit_N']:.2f} N")
+            f"would need {st['worst_thrust_N']:+.2f} N, it can give {side} {st['worst_limit_N']:.2f} N{at_tilt}")
