@@ -188,6 +188,8 @@ class TrackingConfig:
     integrator_limit_N: float = _f(20.0, "N", "anti-windup clamp of the integrator output", positive)
     force_slew_N_s: float = _f(20.0, "N/s", "the force command moves at most this fast (bumpless from the estimate when tracking engages)", positive)
     rotor_headroom: float = _f(0.05, "1", "share of each rotor's thrust range the tracking wrench may not use (kept for the impedance law)", lambda v: None if 0 <= v < 0.5 else "must be in [0, 0.5)")
+    saturation_tilt_max_deg: float = _f(5.0, "deg", "when the rotors bottom out (or top out) and the tracking wrench is scaled down, the command frame tilts (roll/pitch in its own frame, about its origin: the tool tip) towards the attitude at which the limiting rotor has room -- force before attitude -- by at most this much; held while tracking, back to the commanded attitude afterwards; each move booked by the tank like every command-frame move; 0: off (the force is given up instead)", lambda v: None if 0 <= v <= 15 else "must be in [0, 15]")
+    saturation_tilt_rate_deg_s: float = _f(2.0, "deg/s", "the largest rate of that tilt (and of its return)", positive)
     tare_time_constant_s: float = _f(1.0, "s", "in phases marked tare = true (tool free, vehicle at rest) the estimate's bias is learnt with this time constant and removed", positive)
     max_push_speed_m_s: float = _f(0.3, "m/s", "moving faster than this along the pushing direction means the contact is lost", positive)
     contact_drop_rate_N_s: float = _f(100.0, "N/s", "the estimated normal force falling faster than this means the surface went away", positive)

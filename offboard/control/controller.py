@@ -20,6 +20,8 @@ outputs) are declared once in :mod:`offboard.control.records`.
 from __future__ import annotations
 
 
+import math
+
 import numpy as np
 
 from .._jit import njit
@@ -249,6 +251,43 @@ def _scale_id_solve(cs, M, R, ridge, common_ridge, lim_t, sag, median_prior, dra
         cs.learnt_torque_Nm[i] = min(lim_t, max(-lim_t, -th[i]))
         cs.learnt_force_N[i] = -fI[i]
     cs.id_done = 1.0
+
+
+@njit
+def _saturation_tilt(cs, sp, M_inv, r_tip, R, gB, dB, m, F, i, top, Ts):
+    """Tilt the command frame (rate-limited, bounded) towards the attitude at
+    which rotor i, the one that limits the tracking wrench, has room.  Its
+    thrust's sensitivity to a tilt delta of the body in its own frame: the
+    weight and the push turn in the body (w_B -> w_B + w_B x delta), so the
+    wrench the rotors must give changes by (F r_tip x (dB x e_k),
+    -m gB x e_k + F dB x e_k) per unit delta_k, mapped by M^-1."""
+    g = np.zeros(2)
+    for k in range(2):
+        e = np.zeros(3)
+        e[k] = 1.0
+        df = cross(dB, e)
+        dW = np.empty(6)
+        dW[:3] = cross(r_tip, df * F)
+        dG = cross(gB, e)
+        for a in range(3):
+            dW[3 + a] = -m * dG[a] + F * df[a]
+        acc = 0.0
+        for a in range(6):
+            acc += M_inv[i, a] * dW[a]
+        g[k] = acc
+    ng = math.sqrt(g[0] * g[0] + g[1] * g[1])
+    if ng < 1e-9:
+        return
+    sgn = -1.0 if top else 1.0          # a rotor at its floor wants more thrust, at its ceiling less
+    step = sp.sat_tilt_rate_rad_s * Ts
+    t0 = cs.sat_tilt[0] + sgn * step * g[0] / ng
+    t1 = cs.sat_tilt[1] + sgn * step * g[1] / ng
+    nt = math.sqrt(t0 * t0 + t1 * t1)
+    if nt > sp.sat_tilt_max_rad:
+        t0 *= sp.sat_tilt_max_rad / nt
+        t1 *= sp.sat_tilt_max_rad / nt
+    cs.sat_tilt[0] = t0
+    cs.sat_tilt[1] = t1
 
 
 @njit
@@ -617,6 +656,13 @@ def controller_step(cs, meas, ref, sp, model, out):
     ref_held = 0.0
     RC_des = ref.command_rotation.copy()
     pC_des = ref.command_position
+    if cs.sat_tilt[0] != 0.0 or cs.sat_tilt[1] != 0.0:
+        # force before attitude: the tilt the saturated tracking asked for
+        # (below), about C's own axes and origin (the tool tip: a point contact)
+        tw = np.zeros(3)
+        tw[0] = cs.sat_tilt[0]
+        tw[1] = cs.sat_tilt[1]
+        RC_des = mm(RC_des, so3_exp(tw))
     if cs.command_set < 0.5:
         cs.command_position[:] = pC_des
         cs.command_rotation[:, :] = RC_des
@@ -798,12 +844,20 @@ def controller_step(cs, meas, ref, sp, model, out):
             lo = sp.rotor_min_N
             hi = sp.rotor_max_N * (1.0 - sp.rotor_headroom)
             scale = 1.0
+            i_lim = -1
             for i in range(6):
                 if l_tr[i] > 1e-12:
-                    scale = min(scale, (hi - l_imp[i]) / l_tr[i])
+                    si = (hi - l_imp[i]) / l_tr[i]
                 elif l_tr[i] < -1e-12:
-                    scale = min(scale, (lo - l_imp[i]) / l_tr[i])
+                    si = (lo - l_imp[i]) / l_tr[i]
+                else:
+                    continue
+                if si < scale:
+                    scale = si
+                    i_lim = i
             scale = max(0.0, scale)
+            if i_lim >= 0 and sp.sat_tilt_max_rad > 0.0:
+                _saturation_tilt(cs, sp, M_inv, r_tip, R, gB, dB, m, F, i_lim, l_tr[i_lim] > 0.0, Ts)
             if scale < 1.0:
                 for i in range(6):
                     W_tr[i] *= scale
@@ -813,6 +867,12 @@ def controller_step(cs, meas, ref, sp, model, out):
             W_tr[:] = 0.0  # port cut: no wrench, integrator frozen
     else:
         integ = 0.0
+    if not track and (cs.sat_tilt[0] != 0.0 or cs.sat_tilt[1] != 0.0):
+        # back to the commanded attitude, rate-limited (booked like the way out)
+        n2 = math.sqrt(cs.sat_tilt[0] ** 2 + cs.sat_tilt[1] ** 2)
+        k = max(0.0, n2 - sp.sat_tilt_rate_rad_s * Ts) / n2
+        cs.sat_tilt[0] *= k
+        cs.sat_tilt[1] *= k
     cs.integrator_N = integ
     cs.alpha = alpha if tank_on else 1.0
 
@@ -976,6 +1036,8 @@ class Controller:
         sp["E0_J"] = tk.initial_J
         sp["contact_min_N"] = tr.contact_threshold_N
         sp["rotor_headroom"] = tr.rotor_headroom
+        sp["sat_tilt_max_rad"] = math.radians(tr.saturation_tilt_max_deg)
+        sp["sat_tilt_rate_rad_s"] = math.radians(tr.saturation_tilt_rate_deg_s)
         sp["state_latency_s"] = c.state_latency_s
         sp["predict_model"] = 1.0 if c.latency_prediction == "model" else 0.0
         sp["force_slew_N_s"] = tr.force_slew_N_s
