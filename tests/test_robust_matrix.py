@@ -58,17 +58,46 @@ def test_a_15_percent_lighter_vehicle_with_its_com_2cm_off_cannot_push_8_N_level
     assert _static_rotor_thrusts(1.84, np.array(com), 8.0).min() > 0.5
 
 
-def test_the_lighter_vehicle_pushing_8_N_holds_the_unloaded_rotor_at_zero_and_falls_short():
-    """Truth of a flight in that corner: the rotor the statics say goes
-    negative sits at zero thrust and the wall sees less than 8 N."""
-    res = run_inproc(load_config(), load_scenario("paper-experiment", [
+def _lighter_flight(config=()):
+    """Mass -15 %, CoM 2 cm right: the push at 8 N is infeasible level."""
+    from offboard.geometry import quat_to_rot
+    from sitl.sweep.verdict import judge
+    res = run_inproc(load_config(sets=list(config)), load_scenario("paper-experiment", [
         "scenario.plant.mass_kg=1.36", "scenario.plant.com_offset_m=[0.0, 0.02, 0.0]"]))
     r, n = res.record, res.record.n
     late = r.t[:n] > 28.0                                  # the 8 N step, settled
     lam = r.truth["rotors"]["thrust_N"][:n][late]
+    wall = float(np.mean(r.truth["contact"]["normal_force_N"][:n][late]))
+    # the body's true tilt from level (angle between its down axis and NED down)
+    q = r.truth["state"]["q"][:n][late]
+    tilt = np.degrees([np.arccos(np.clip(quat_to_rot(qi)[2, 2], -1.0, 1.0)) for qi in q])
+    return lam, wall, tilt, judge(res)
+
+
+def test_the_lighter_vehicle_gives_a_few_degrees_of_attitude_and_pushes_the_full_8_N():
+    """Truth of a flight in that corner.  Level (the tilt off), the rotor the
+    statics say goes negative sits at zero thrust and the wall sees less
+    than 8 N.  With the saturation tilt (default) the command frame gives
+    attitude instead: the wall gets the full force within 0.2 N, that rotor
+    is off its floor, the body tilted at least about what the statics ask
+    (1.54 deg; measured 2.65: the tilt grows until the controller's own
+    allocation has room) and within the config's bound -- and the flight
+    passive on every interval (the tilt is a command-frame move, booked by
+    the tank)."""
+    from sitl.sweep.statics import contact_statics
+    from offboard.mission import effective_config
     assert _static_rotor_thrusts(1.36, np.array([0.0, 0.02, 0.0]), 8.0)[1] < 0.0     # rotor 2
+    lam, wall, tilt, v = _lighter_flight(("tracking.saturation_tilt_max_deg=0",))
     assert np.median(lam[:, 1]) < 0.05
-    assert np.mean(r.truth["contact"]["normal_force_N"][:n][late]) < 7.8
+    assert wall < 7.8, wall                                                      # measured 7.36 N
+    lam, wall, tilt, v = _lighter_flight()
+    cfg = load_config()
+    sc = load_scenario("paper-experiment", ["scenario.plant.mass_kg=1.36", "scenario.plant.com_offset_m=[0.0, 0.02, 0.0]"])
+    need = contact_statics(effective_config(cfg, sc), sc)["tilt_deg"]
+    assert wall > 7.8, wall                                                      # measured 7.85 N
+    assert np.median(lam[:, 1]) > 0.1, np.median(lam[:, 1])
+    assert need - 0.5 < np.median(tilt) < cfg.tracking.saturation_tilt_max_deg + 0.5, (need, np.median(tilt))
+    assert v["passive"] and v["stable"] and v["tank_ok"], v
 
 
 HEAVY_SAG = ("scenario.plant.mass_kg=1.84", "scenario.plant.battery_sag_per_min=0.1875")
