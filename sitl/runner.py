@@ -18,6 +18,7 @@ import sys
 
 from offboard.config import ConfigError
 from offboard.mavlink.links import LinkError, UdpTransport, load_signing_key, open_serial, parse_url
+from offboard.app import eventloop
 from offboard.mission import load_flight
 
 from .autopilot import Autopilot
@@ -128,7 +129,7 @@ def plant_main(args: argparse.Namespace) -> int:
         await serve(ap, stop)
 
     try:
-        asyncio.run(main())
+        eventloop.run(main())
     except KeyboardInterrupt:
         pass
     finally:

@@ -137,3 +137,31 @@ def test_link_statistics_reach_the_flight_log_and_its_report(tmp_path):
     assert 0.0 <= lk["state_age_ms"][-1] < 50.0
     text = report_text(fl, summary_from_log(fl))
     assert "link " in text and " lost" in text and "1 bad CRC" in text
+
+
+class SlowWarmUp:
+    """A sink whose warm-up (in the preflight, on the event loop) takes as
+    long as a cold kernel load on a busy machine: meanwhile the plant's
+    states pile up in the app's socket."""
+
+    def __init__(self, stall_s):
+        self.stall_s = stall_s
+
+    def warm(self):
+        time.sleep(self.stall_s)
+
+    def on_row(self, rec, i):
+        pass
+
+
+def test_a_backlog_of_states_after_a_preflight_stall_does_not_cut_the_setpoint_stream_short():
+    # the app answers the queued states in a burst: it must count the stream
+    # from when its first answer left (the autopilot's clock then), not from
+    # the old states' times.  Counted from those, the priming ends up to the
+    # stall too early: the app refuses itself (too few TIMESYNC answers in it
+    # to measure the state's age) or PX4 sees a stream shorter than 1 s at
+    # ARM and refuses ("no setpoint stream > 2 Hz for > 1 s") -- both seen
+    res, app, plant_out = fly_against_a_plant_process(sets=["scenario.duration_s=1.0"], sinks=[SlowWarmUp(0.6)],
+                                                      state_timeout_s=1.0)
+    assert "Arming denied" not in plant_out
+    assert res.status == "completed", res.message

@@ -14,6 +14,7 @@ from offboard.config import ConfigError
 from offboard.mavlink.links import LinkError, load_signing_key, open_endpoint
 from offboard.mission import load_flight
 
+from . import eventloop
 from .mavlink_link import APP_COMPID, APP_SYSID, MavlinkAutopilotLink
 from .session import EXIT_CODES, AppResult, OffboardApp
 
@@ -107,7 +108,7 @@ def fly_main(args: argparse.Namespace) -> int:
             ep.close()
 
     try:
-        res = asyncio.run(main())
+        res = eventloop.run(main())
     finally:
         close_sinks(sinks)
     if info.get("log_path"):
@@ -115,7 +116,8 @@ def fly_main(args: argparse.Namespace) -> int:
     c = res.counters
     bad = {k: v for k, v in c.items() if k.startswith("rx_") and k not in ("rx_bytes", "rx_packets") and v}
     print(f"hexa fly: {res.status}: {res.message}")
-    print(f"link: {c.get('rx_packets', 0)} packets in, {c.get('tx_packets', 0)} out" + (f", bad input {bad}" if bad else ""))
+    print(f"link: {c.get('rx_packets', 0)} packets in, {c.get('tx_packets', 0)} out" + (f", bad input {bad}" if bad else "")
+          + f" ({eventloop.loop_name()} event loop)")
     if res.latency_ns.size:
         print(f"state-in -> command-out: median {np.median(res.latency_ns) / 1e3:.0f} us, "
               f"p99 {np.percentile(res.latency_ns, 99) / 1e3:.0f} us over {res.latency_ns.size} periods")

@@ -552,9 +552,18 @@ class OffboardApp:
         fast as the two answer each other."""
         self.link.send_rotors(tu, self._hover_command(x))
         self._last_prime_wall = time.monotonic()
-        if self._prime_t0_us is None or tu - self._prime_last_us > _STREAM_GAP_US:
-            self._prime_t0_us = tu        # PX4 counts a stream from its last gap > 0.5 s: so does the app
-        self._prime_last_us = tu
+        # where the autopilot's clock stands as this answer leaves: the
+        # state's time plus how long it waited in our receive queue.  After a
+        # stall (the preflight's warm-up, a busy machine) a backlog of old
+        # states is answered in a burst: counted from their own times, the
+        # stream would look up to the stall longer than the one PX4 saw
+        # begin when the first answer arrived, and its arming check refuses
+        # ("no setpoint stream > 2 Hz for > 1 s").
+        stamp = self.link.rx_stamp_ns
+        t_ap = tu + (max(0, (time.time_ns() - stamp) // 1000) if stamp else 0)
+        if self._prime_t0_us is None or t_ap - self._prime_last_us > _STREAM_GAP_US:
+            self._prime_t0_us = t_ap      # PX4 counts a stream from its last gap > 0.5 s: so does the app
+        self._prime_last_us = max(self._prime_last_us, t_ap)
         if tu - self._prime_t0_us >= self.prime_s * 1e6 and self._primed is not None:
             self._primed.set()
 

@@ -90,7 +90,7 @@ def realtime(rate_hz: float, duration_s: float) -> dict:
         ep = MavlinkEndpoint(t_app, APP_SYSID, APP_COMPID, name=f"udpin://127.0.0.1:{port}")
         # a shared machine stalls processes for tens of ms: measure through it
         app = OffboardApp(cfg, sc, MavlinkAutopilotLink(ep), heartbeat_timeout_s=30.0, state_timeout_s=1.0)
-        res = asyncio.run(app.run())
+        res = eventloop.run(app.run())
         ep.close()
     finally:
         plant.terminate()

@@ -19,6 +19,8 @@ import time
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
+from offboard.app import eventloop
+
 
 def fly_against_a_plant_process(scenario: str = "paper-sim", sets=(), sinks=(), **app_kwargs):
     """``hexa plant`` (real time) in its own process, the app here, over UDP:
@@ -45,7 +47,7 @@ def fly_against_a_plant_process(scenario: str = "paper-sim", sets=(), sinks=(), 
         ep = MavlinkEndpoint(t_app, APP_SYSID, APP_COMPID, name=f"udpin://127.0.0.1:{port}")
         app_kwargs.setdefault("heartbeat_timeout_s", 90.0)      # a cold numba cache compiles first
         app = OffboardApp(cfg, sc, MavlinkAutopilotLink(ep), sinks=list(sinks), **app_kwargs)
-        res = asyncio.run(app.run())
+        res = eventloop.run(app.run())
         ep.close()
     finally:
         plant.terminate()

@@ -20,6 +20,7 @@ import sys
 import time
 
 
+from offboard.app import eventloop
 from offboard.app.mavlink_link import APP_COMPID, APP_SYSID
 from sitl.bench.link import realtime_figures
 from offboard.app.session import OffboardApp
@@ -45,7 +46,7 @@ def realtime(rate_hz: float = 250.0, duration_s: float = 10.0) -> dict:
         link = open_zenoh_link(f"zenoh/tcp/127.0.0.1:{port}", cfg, app_ids=(APP_SYSID, APP_COMPID))
         app = OffboardApp(cfg, sc, link, heartbeat_timeout_s=30.0, state_timeout_s=1.0)
         try:
-            res = asyncio.run(app.run())
+            res = eventloop.run(app.run())
         finally:
             link.close()
     finally:
