@@ -8,8 +8,10 @@ survives lost commands, it never commands from a state older than
 from __future__ import annotations
 
 import asyncio
+import re
 import time
 
+import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
@@ -165,3 +167,18 @@ def test_a_backlog_of_states_after_a_preflight_stall_does_not_cut_the_setpoint_s
                                                       state_timeout_s=1.0)
     assert "Arming denied" not in plant_out
     assert res.status == "completed", res.message
+
+
+def test_a_stall_against_a_lockstep_plant_process_delays_the_flight_and_changes_nothing_else():
+    # the plant waits for the answer to its last state: that state reaches the
+    # app late (behind the app's 150 ms stall) but stays the newest, so it is
+    # answered half a period later -- no skipped answer, no plant running on
+    # without the app, no watchdog trip
+    res, app, plant_out = fly_against_a_plant_process(sets=["scenario.duration_s=1.5"], sinks=[StallAt(0.5, 0.15)],
+                                                      lockstep=True, state_timeout_s=1.0)
+    assert res.status == "completed", res.message
+    m = re.search(r"(\d+) of (\d+) offboard periods answered in time", plant_out)
+    assert m and int(m.group(1)) == int(m.group(2)) > 0, plant_out[-400:]
+    assert app.stats["late"] >= 1 and app.stats.get("late_answered", 0) == app.stats["late"]
+    t = app.rec.view("t")[:res.n_flight]
+    assert np.allclose(np.diff(t), app.Ts)                  # every period flown, in order

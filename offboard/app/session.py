@@ -122,7 +122,9 @@ class OffboardApp:
         # plant that waits for every answer)
         age = cfg.link.max_state_age_s if max_state_age_s is ... else max_state_age_s
         self.max_state_age_ns = None if age is None else int(age * 1e9)
-        self.stats = {"received": 0, "lost": 0, "late": 0, "state_age_ms": float("nan"), "max_state_age_ms": 0.0}
+        self.stats = {"received": 0, "lost": 0, "late": 0, "late_answered": 0, "state_age_ms": float("nan"), "max_state_age_ms": 0.0}
+        self._unsent_tu = -1                 # a command computed but held back for its state's age
+        self._unsent_cmd = np.zeros(6)
         # the fused state's age and jitter against the envelope; TIMESYNC asked in state time
         lc = cfg.link
         self.clock = StateClock(lc.state_clock_window_s)
@@ -353,11 +355,40 @@ class OffboardApp:
         stamp = self.link.rx_stamp_ns
         age_ns = time.time_ns() - stamp if stamp else 0
         if self.max_state_age_ns is not None and age_ns > self.max_state_age_ns and self._t0_us is not None:
-            # queued behind a stall: never a command computed on it
+            # queued behind a stall: never a command computed on it -- unless
+            # it stays the newest state (_command_held)
             st["late"] += 1
             self.link.warn("late state", "state at %d us reached us %.1f ms ago (limit %.1f ms): not commanded",
                            tu, age_ns / 1e6, self.max_state_age_ns / 1e6)
+            asyncio.get_running_loop().call_later(0.5 * self.Ts, self._command_held, tu)
             return
+        self._command_state(tu, x, t_in, stamp)
+
+    def _command_held(self, tu: int) -> None:
+        """Half a period after a late state was skipped: if no newer state
+        came, the autopilot is waiting for this one's answer (a lockstep
+        plant: its clock stands still until answered; a real vehicle behind
+        our stall would have sent the next states long since, and they were
+        queued behind it), so it is commanded after all: a stall of this
+        machine then changes when a lockstep flight runs, never what it is.
+        A state older than the stall watchdog's limit has tripped it by now."""
+        if self._last_tu != tu or not self.commanding or self._t0_us is None or not self.have_state:
+            return
+        self.stats["late_answered"] += 1
+        if self._unsent_tu == tu:        # computed, held back for its age: send it as it was
+            self._unsent_tu = -1
+            self.link.send_rotors(tu, self._unsent_cmd)
+            self._last_cmd_wall = time.monotonic()
+            return
+        try:
+            self._command_state(tu, self.x, time.perf_counter_ns(), 0)
+        except Exception as e:  # noqa: BLE001 - never a crashed loop: stop commanding, say why
+            self._trip(f"internal error in the control step ({e!r})")
+
+    def _command_state(self, tu: int, x, t_in: int, stamp: int) -> None:
+        """The control step on an admitted state; ``stamp`` (its receive time,
+        ns; 0: not judged by its age) gates the command on the step's age."""
+        st = self.stats
         gap = time.monotonic() - self._last_cmd_wall
         if self._t0_us is not None and gap > self.watchdog.timeout_s:
             # the vehicle flew on a held command that long: whatever stalled, stop
@@ -389,6 +420,9 @@ class OffboardApp:
             self._trip(lost, status="lost_control", what="LOST CONTROL")
         elif self.max_state_age_ns is not None and stamp and age_ns > self.max_state_age_ns:
             st["late"] += 1              # the step itself was held up: this command is stale too
+            self._unsent_tu = tu         # ... unless its state stays the newest (_command_held)
+            self._unsent_cmd[:] = command
+            asyncio.get_running_loop().call_later(0.5 * self.Ts, self._command_held, tu)
         else:
             a_ms = age_ns / 1e6 if stamp else float("nan")
             self.link.send_rotors(tu, command)

@@ -22,9 +22,10 @@ from pymavlink.dialects.v20 import common as mav
 from offboard.app import eventloop
 
 
-def fly_against_a_plant_process(scenario: str = "paper-sim", sets=(), sinks=(), **app_kwargs):
-    """``hexa plant`` (real time) in its own process, the app here, over UDP:
-    a stall of this process leaves the plant running and its states queued.
+def fly_against_a_plant_process(scenario: str = "paper-sim", sets=(), sinks=(), lockstep: bool = False, **app_kwargs):
+    """``hexa plant`` (real time, or ``lockstep``) in its own process, the app
+    here, over UDP: a stall of this process leaves the plant running and its
+    states queued (in lockstep: the plant waiting for the answer).
     Returns (AppResult, OffboardApp, the plant's stdout)."""
     import subprocess
     import sys
@@ -39,8 +40,9 @@ def fly_against_a_plant_process(scenario: str = "paper-sim", sets=(), sinks=(), 
     cfg, sc = load_config(None, cfg_sets), load_scenario(scenario, [s for s in sets if s.startswith("scenario.")])
     t_app = UdpTransport(("127.0.0.1", 0))
     port = t_app.local[1]
-    cmd = [sys.executable, "-m", "sitl.runner", "--realtime", "--scenario", scenario, "--offboard-port", str(port),
-           "--offboard-listen-port", "0", "--gcs-port", "0"] + [a for s in sets for a in ("--set", s)]
+    cmd = [sys.executable, "-m", "sitl.runner", "--lockstep" if lockstep else "--realtime", "--scenario", scenario,
+           "--offboard-port", str(port), "--offboard-listen-port", "0", "--gcs-port", "0"] + \
+        [a for s in sets for a in ("--set", s)]
     plant = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                              env=dict(os.environ, PYTHONUNBUFFERED="1"))
     try:
