@@ -116,3 +116,35 @@ def test_ctrl_c_mid_contact_stops_tracking_backs_off_lands_and_disarms():
     assert rec.view("t")[after][0] == pytest.approx(7.0, abs=0.01)
     texts = " ".join(t for _, t in ap.events)
     assert "AUTO_LAND" in texts and "failsafe" not in texts
+
+
+def test_hexa_fly_flies_a_hexa_plant_process_to_completion_and_leaves_its_log(tmp_path):
+    # the operator's two commands as two processes (the plant in lockstep, so
+    # a busy machine cannot fail the flight): connected, primed, armed, flown,
+    # landed, disarmed, exit 0, a ULog file; on the flight's event loop
+    import re
+    import socket
+    import subprocess
+    import sys
+
+    from offboard.app import eventloop
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    hexa = [sys.executable, "-m", "offboard.cli"]
+    plant = subprocess.Popen(hexa + ["plant", "--lockstep", "--offboard-port", str(port), "--offboard-listen-port", "0",
+                                     "--gcs-port", "0"], cwd=tmp_path, stdout=subprocess.PIPE,
+                             stderr=subprocess.STDOUT, text=True)
+    try:
+        fly = subprocess.run(hexa + ["fly", "--connect", f"udpin://127.0.0.1:{port}", "--scenario", "paper-sim",
+                                     "--set", "scenario.duration_s=1", "--yes"], cwd=tmp_path, capture_output=True,
+                             text=True, timeout=80)
+    finally:
+        plant.terminate()
+        plant_out, _ = plant.communicate(timeout=10)
+    assert fly.returncode == 0, fly.stdout + fly.stderr[-600:] + plant_out[-600:]
+    assert "hexa fly: completed" in fly.stdout
+    assert f"({eventloop.loop_name()} event loop)" in fly.stdout
+    log = re.search(r"flight log (\S+\.ulg)", fly.stdout).group(1)
+    assert (tmp_path / log).read_bytes()[:4] == b"ULog"
+    assert "Armed by external command" in plant_out and "Disarmed" in plant_out

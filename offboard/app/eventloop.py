@@ -37,7 +37,13 @@ def loop_factory() -> Callable[[], asyncio.AbstractEventLoop] | None:
 
 
 def loop_name() -> str:
+    """The loop a flight will run on."""
     return "uvloop" if loop_factory() is not None else "asyncio"
+
+
+def running_loop_name() -> str:
+    """The loop this code runs on now (call inside it)."""
+    return "uvloop" if type(asyncio.get_running_loop()).__module__.startswith("uvloop") else "asyncio"
 
 
 def run(main: Awaitable[T]) -> T:

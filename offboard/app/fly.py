@@ -95,9 +95,12 @@ def fly_main(args: argparse.Namespace) -> int:
     if not zenoh:
         link = MavlinkAutopilotLink(ep)
 
+    ran_on = []
+
     async def main() -> AppResult:
         app = OffboardApp(cfg, sc, link, confirm=confirm, sinks=sinks)
         loop = asyncio.get_running_loop()
+        ran_on.append(eventloop.running_loop_name())
         try:
             loop.add_signal_handler(signal.SIGINT, app.request_abort)
         except (NotImplementedError, RuntimeError):
@@ -117,7 +120,7 @@ def fly_main(args: argparse.Namespace) -> int:
     bad = {k: v for k, v in c.items() if k.startswith("rx_") and k not in ("rx_bytes", "rx_packets") and v}
     print(f"hexa fly: {res.status}: {res.message}")
     print(f"link: {c.get('rx_packets', 0)} packets in, {c.get('tx_packets', 0)} out" + (f", bad input {bad}" if bad else "")
-          + f" ({eventloop.loop_name()} event loop)")
+          + f" ({ran_on[0] if ran_on else '?'} event loop)")
     if res.latency_ns.size:
         print(f"state-in -> command-out: median {np.median(res.latency_ns) / 1e3:.0f} us, "
               f"p99 {np.percentile(res.latency_ns, 99) / 1e3:.0f} us over {res.latency_ns.size} periods")
