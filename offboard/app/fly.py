@@ -14,6 +14,7 @@ from offboard.config import ConfigError
 from offboard.mavlink.links import LinkError, load_signing_key, open_endpoint
 from offboard.mission import load_flight
 
+from . import eventloop
 from .mavlink_link import APP_COMPID, APP_SYSID, MavlinkAutopilotLink
 from .session import EXIT_CODES, AppResult, OffboardApp
 
@@ -94,9 +95,12 @@ def fly_main(args: argparse.Namespace) -> int:
     if not zenoh:
         link = MavlinkAutopilotLink(ep)
 
+    ran_on = []
+
     async def main() -> AppResult:
         app = OffboardApp(cfg, sc, link, confirm=confirm, sinks=sinks)
         loop = asyncio.get_running_loop()
+        ran_on.append(eventloop.running_loop_name())
         try:
             loop.add_signal_handler(signal.SIGINT, app.request_abort)
         except (NotImplementedError, RuntimeError):
@@ -107,7 +111,7 @@ def fly_main(args: argparse.Namespace) -> int:
             ep.close()
 
     try:
-        res = asyncio.run(main())
+        res = eventloop.run(main())
     finally:
         close_sinks(sinks)
     if info.get("log_path"):
@@ -115,7 +119,8 @@ def fly_main(args: argparse.Namespace) -> int:
     c = res.counters
     bad = {k: v for k, v in c.items() if k.startswith("rx_") and k not in ("rx_bytes", "rx_packets") and v}
     print(f"hexa fly: {res.status}: {res.message}")
-    print(f"link: {c.get('rx_packets', 0)} packets in, {c.get('tx_packets', 0)} out" + (f", bad input {bad}" if bad else ""))
+    print(f"link: {c.get('rx_packets', 0)} packets in, {c.get('tx_packets', 0)} out" + (f", bad input {bad}" if bad else "")
+          + f" ({ran_on[0] if ran_on else '?'} event loop)")
     if res.latency_ns.size:
         print(f"state-in -> command-out: median {np.median(res.latency_ns) / 1e3:.0f} us, "
               f"p99 {np.percentile(res.latency_ns, 99) / 1e3:.0f} us over {res.latency_ns.size} periods")
