@@ -39,8 +39,11 @@ def test_a_15_percent_heavier_vehicle_delivers_the_commanded_force_once_its_mass
     # pattern: offboard/control/README.md); the mean force is right
     assert reg["force_rms_error_N"] <= 0.4
     assert abs(reg["force_true_mean_N"] - reg["force_cmd_mean_N"]) < 0.35
-    blind, _ = fly(tuple(MASS_15), tuple(NO_LEARNING))
-    assert blind["force_rms_error_N"] > 1.0            # measured 1.53 N: the learning is what fixes it
+    # without the learning (and without the saturation tilt, which gives
+    # attitude for force once rotor 2 bottoms out: 0.50 N with it) the
+    # vehicle falls 2.4 N short: measured 1.53 N -- the learning is what fixes it
+    blind, _ = fly(tuple(MASS_15), tuple(NO_LEARNING) + ("tracking.saturation_tilt_max_deg=0",))
+    assert blind["force_rms_error_N"] > 1.0
 
 
 def test_battery_sag_is_learnt_from_its_growth_in_free_flight_or_from_the_moment_about_the_tool_tip():

@@ -684,6 +684,19 @@ def controller_step(cs, meas, ref, sp, model, out):
                 h_old = spring_energy(_rtr(RCo, R), mtv(RCo, pE - pCo), Kt, Go)
                 h_new = spring_energy(_rtr(RC_des, R), mtv(RC_des, pE - pC_des), Kt, Go)
                 h_ref = h_new - h_old
+                if h_ref > 0.0 and E - h_ref < E_min + sp.E_hysteresis_J and \
+                        (cs.sat_tilt[0] != cs.sat_tilt_accepted[0] or cs.sat_tilt[1] != cs.sat_tilt_accepted[1]):
+                    # the tank cannot pay the tilt's change with the mission's
+                    # move: keep the tilt it last paid for, so that the
+                    # saturation tilt never holds the mission's own moves
+                    cs.sat_tilt[0] = cs.sat_tilt_accepted[0]
+                    cs.sat_tilt[1] = cs.sat_tilt_accepted[1]
+                    tw = np.zeros(3)
+                    tw[0] = cs.sat_tilt[0]
+                    tw[1] = cs.sat_tilt[1]
+                    RC_des = mm(ref.command_rotation, so3_exp(tw))
+                    h_new = spring_energy(_rtr(RC_des, R), mtv(RC_des, pE - pC_des), Kt, Go)
+                    h_ref = h_new - h_old
                 if h_ref > 0.0 and E - h_ref < E_min + sp.E_hysteresis_J:
                     accept = False
                     h_ref = 0.0
@@ -693,6 +706,8 @@ def controller_step(cs, meas, ref, sp, model, out):
             if accept:
                 cs.command_position[:] = pC_des
                 cs.command_rotation[:, :] = RC_des
+                cs.sat_tilt_accepted[0] = cs.sat_tilt[0]
+                cs.sat_tilt_accepted[1] = cs.sat_tilt[1]
     RC = cs.command_rotation.copy()
     pC = cs.command_position.copy()
 
@@ -856,7 +871,12 @@ def controller_step(cs, meas, ref, sp, model, out):
                     scale = si
                     i_lim = i
             scale = max(0.0, scale)
-            if i_lim >= 0 and sp.sat_tilt_max_rad > 0.0:
+            if i_lim >= 0 and sp.sat_tilt_max_rad > 0.0 and f_est > thr and \
+                    (not tank_on or E > E_min + sp.sat_tilt_tank_share * (E_max - E_min)):
+                # (only against a contact the estimate shows: pushing into
+                # free air after a loss, supervisor off, is no reason to tilt;
+                # and only from a tank with energy to spare: its moves are
+                # paid by the tank, and the mission's own moves come first)
                 _saturation_tilt(cs, sp, M_inv, r_tip, R, gB, dB, m, F, i_lim, l_tr[i_lim] > 0.0, Ts)
             if scale < 1.0:
                 for i in range(6):
@@ -867,8 +887,9 @@ def controller_step(cs, meas, ref, sp, model, out):
             W_tr[:] = 0.0  # port cut: no wrench, integrator frozen
     else:
         integ = 0.0
-    if not track and (cs.sat_tilt[0] != 0.0 or cs.sat_tilt[1] != 0.0):
-        # back to the commanded attitude, rate-limited (booked like the way out)
+    if (not track or f_est < thr) and (cs.sat_tilt[0] != 0.0 or cs.sat_tilt[1] != 0.0):
+        # back to the commanded attitude, rate-limited (booked like the way
+        # out): tracking over, or no contact shown
         n2 = math.sqrt(cs.sat_tilt[0] ** 2 + cs.sat_tilt[1] ** 2)
         k = max(0.0, n2 - sp.sat_tilt_rate_rad_s * Ts) / n2
         cs.sat_tilt[0] *= k
@@ -1038,6 +1059,7 @@ class Controller:
         sp["rotor_headroom"] = tr.rotor_headroom
         sp["sat_tilt_max_rad"] = math.radians(tr.saturation_tilt_max_deg)
         sp["sat_tilt_rate_rad_s"] = math.radians(tr.saturation_tilt_rate_deg_s)
+        sp["sat_tilt_tank_share"] = tr.saturation_tilt_min_tank_share
         sp["state_latency_s"] = c.state_latency_s
         sp["predict_model"] = 1.0 if c.latency_prediction == "model" else 0.0
         sp["force_slew_N_s"] = tr.force_slew_N_s

@@ -101,6 +101,7 @@ PARAMETERS = np.dtype([
     ("scale_common_gain", F8),        # 1, gain of the in-contact common-scale correction after the identification (0: off)
     ("sat_tilt_max_rad", F8),         # rad, bound of the command frame's saturation tilt (0: off)
     ("sat_tilt_rate_rad_s", F8),      # rad/s, its rate limit
+    ("sat_tilt_tank_share", F8),      # 1, it grows only while the tank holds more than this share of its range above E^-
     ("median_prior", FLAG),           # 1: the identified scales' common level puts the median rotor on the thrust curve
     ("drag_id", FLAG),                # 1: the identification fits a drag term linear in the body velocity
     ("yaw_common", FLAG),             # 1: the scales' common level is read from the yaw torques of the tare manoeuvre when it turned the vehicle enough
@@ -187,6 +188,7 @@ STATE = np.dtype([
     ("id_sag_1_s", F8),             # 1/s, identified battery sag: every scale falls by this fraction per second
     ("saturated_prev", FLAG),       # 1: the last allocation saturated or the tracking wrench was scaled
     ("sat_tilt", F8, 2),            # rad, the command frame's tilt (roll, pitch in its own frame) given for force when the rotors bottom out
+    ("sat_tilt_accepted", F8, 2),   # rad, the tilt of the command frame the tank last paid for
     ("wrench_history", F8, (HISTORY, 6)),  # delivered control wrench of the last HISTORY periods (ring), body
     ("history_k", F8),              # periods pushed into the ring
     ("ext_wrench_prev", F8, 6),     # the observer's last estimate of the external wrench on the UAV, body
