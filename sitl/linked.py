@@ -68,7 +68,8 @@ async def fly_linked(cfg: Config, sc: Scenario, transport: str = "udp", realtime
     closers = []
     if transport == "udp":
         t_app = UdpTransport(("127.0.0.1", 0), None, learn_remote=True)            # udpin://127.0.0.1:PORT
-        t_plant = UdpTransport(("127.0.0.1", 0), ("127.0.0.1", t_app.local[1]))     # PX4-like: sends to the client
+        # PX4-like: sends to the client; the autopilot never reads a datagram's kernel receive time
+        t_plant = UdpTransport(("127.0.0.1", 0), ("127.0.0.1", t_app.local[1]), kernel_stamps=False)
         name = f"udpin://127.0.0.1:{t_app.local[1]}"
     elif transport == "serial":
         master, slave = os.openpty()

@@ -56,12 +56,13 @@ add_arguments = add_plant_arguments
 
 
 def _udp(listen_port: int, remote_port: int) -> UdpTransport:
+    # the autopilot never reads a datagram's kernel receive time
     try:
-        return UdpTransport((HOST, listen_port), (HOST, remote_port))
+        return UdpTransport((HOST, listen_port), (HOST, remote_port), kernel_stamps=False)
     except LinkError:
         if listen_port == 0:
             raise
-        return UdpTransport((HOST, 0), (HOST, remote_port))
+        return UdpTransport((HOST, 0), (HOST, remote_port), kernel_stamps=False)
 
 
 async def serve(ap: Autopilot, stop: asyncio.Event | None = None) -> None:

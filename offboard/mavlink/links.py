@@ -160,11 +160,15 @@ class UdpTransport(Transport):
     other address are dropped unread and counted (``watch_foreign``): one
     packet from a third local process can neither redirect the output nor
     reach the parser.  No SO_REUSEADDR: no other socket can bind our port
-    and read what is sent to us."""
+    and read what is sent to us.  ``kernel_stamps``: ask the kernel for each
+    datagram's receive time (``Datagram.stamp_ns``, the age of a state when
+    the app gets to it); an end that never reads it (the simulated
+    autopilot) reads without, a cheaper system call."""
 
     datagrams = True      # message boundaries are datagram boundaries (the parser resets at each)
 
-    def __init__(self, bind: tuple[str, int], remote: tuple[str, int] | None = None, learn_remote: bool = True):
+    def __init__(self, bind: tuple[str, int], remote: tuple[str, int] | None = None, learn_remote: bool = True,
+                 kernel_stamps: bool = True):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
             try:
@@ -179,11 +183,13 @@ class UdpTransport(Transport):
         self.sock.setblocking(False)
         # the kernel's receive time of each datagram: how old a state really is
         # when the app gets to it (a stall in the app leaves states queued)
-        try:
-            self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-            self._stamped = True
-        except OSError:
-            self._stamped = False
+        self._stamped = False
+        if kernel_stamps:
+            try:
+                self.sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self._stamped = True
+            except OSError:
+                pass
         self.remote = remote
         self.learn_remote = learn_remote
         self.peer = None
