@@ -102,10 +102,13 @@ class EventDeriver:
         self.sat_last_t = 0.0
 
     def warm(self, rec) -> None:
-        """Compile the fast path now (on rows of ``rec``'s layout), not at the first batch."""
-        out = rec.out[:1]
-        _unchanged(rec.phase[:1], out["observer"]["contact"], out["tank"]["alpha"], out["rotors"]["saturation"],
-                   0, 0.0, 0.0)
+        """Compile the fast path now (on rows of ``rec``'s layout), not at the first batch:
+        for a batch of one row and of several (a field of one row is contiguous,
+        of several strided: two compiled versions)."""
+        for n in (1, 2):
+            out = rec.out[:n]
+            _unchanged(rec.phase[:n], out["observer"]["contact"], out["tank"]["alpha"], out["rotors"]["saturation"],
+                       0, 0.0, 0.0)
 
     def _name(self, k: int) -> str:
         return self.names[k] if 0 <= k < len(self.names) else f"#{k}"

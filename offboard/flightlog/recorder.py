@@ -228,7 +228,7 @@ class _FlightWriter(ULogWriter):
 def _warm_up(packer: RowPacker, truth) -> None:
     """Compile / load the packing kernel now, not at the first row."""
     from ..flight import FlightRecord
-    rec = FlightRecord(truth, capacity=1)
+    rec = FlightRecord(truth, capacity=2)      # two rows: the events' warm-up reads a batch of each size
     rec.n = 1
     packer.pack(_blocks(rec, packer), 0, 1)
     return rec
