@@ -112,3 +112,33 @@ def test_the_flight_log_loads_every_kernel_it_packs_with_before_the_first_row():
     assert r.returncode == 0, r.stderr[-2000:]
     assert "LOADED" not in r.stdout, r.stdout
     assert "CLOSE []" in r.stdout, r.stdout
+
+
+def test_the_autopilots_hold_is_one_compiled_call_that_realises_the_documented_pd_wrench():
+    """Judged by the airframe's own allocation matrix: the wrench M lam the
+    hold's thrusts produce is gravity compensated, a position error asks
+    m kp e, a velocity error m kd e_v (saturated at acc_max), a yaw error
+    a restoring torque J wn^2 e; the landed vehicle idles."""
+    from sitl.autopilot import Autopilot
+    ap = Autopilot(load_config(), load_scenario("paper-sim"))
+    nav, M = ap.nav, ap.nav.airframe.M
+    g, m = nav.gains, nav.m
+    x = np.zeros(13)
+    x[2], x[3] = -1.0, 1.0                                  # 1 m up, level, at rest
+    W = M @ nav.hold_thrust(x, x[0:3].copy(), np.zeros(3), 0.0)
+    np.testing.assert_allclose(W, [0, 0, 0, 0, 0, -m * nav.g], atol=1e-9)
+    e = np.array([0.1, -0.2, 0.05])                         # |kp e| < acc_max: linear
+    W = M @ nav.hold_thrust(x, x[0:3] + e, np.zeros(3), 0.0)
+    np.testing.assert_allclose(W[3:], m * (g.kp_1_s2 * e - [0, 0, nav.g]), atol=1e-9)
+    ev = np.array([0.0, 0.3, 0.0])
+    W = M @ nav.hold_thrust(x, x[0:3].copy(), ev, 0.0)
+    np.testing.assert_allclose(W[3:], m * (g.kd_1_s * ev - [0, 0, nav.g]), atol=1e-9)
+    far = np.array([10.0, 0.0, 0.0])                        # saturated at acc_max along the error
+    W = M @ nav.hold_thrust(x, x[0:3] + far, np.zeros(3), 0.0)
+    np.testing.assert_allclose(W[3:], m * (np.array([g.acc_max_m_s2, 0, 0]) - [0, 0, nav.g]), atol=1e-9)
+    yaw = 0.1                                               # vee(0.5 (Rd^T R - R^T Rd)) = (0, 0, -sin yaw)
+    W = M @ nav.hold_thrust(x, x[0:3].copy(), np.zeros(3), yaw)
+    np.testing.assert_allclose(W[:3], [0, 0, g.att_wn_rad_s ** 2 * nav.J[2] * np.sin(yaw)], atol=1e-9)
+    nav.landed = True
+    x[2] = 0.0
+    assert nav.hold_thrust(x, x[0:3].copy(), np.zeros(3), 0.0) is nav.idle

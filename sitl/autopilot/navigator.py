@@ -1,14 +1,19 @@
 """What the autopilot flies by itself: Hold, Land, Return, Takeoff and
 position setpoints, with a level-attitude position PD on the fused state
 (the vehicle is fully actuated: force and torque are set independently).
-Pure math on numpy arrays; the mode comes from the commander."""
+Pure math on numpy arrays; the mode comes from the commander.  The hold
+itself (once per physics period in every mode the autopilot flies: hold,
+land, return, take-off, position setpoints) is one compiled call."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from offboard.geometry import quat_to_rot, rot_to_euler, rot_z, vee
+from offboard._jit import njit
+from offboard.airframe import allocate_into
+from offboard.geometry import mm, mtv, quat_to_rot, rot_to_euler, rot_z, vee
 
 from .commander import Mode
 
@@ -117,18 +122,40 @@ class Navigator:
         """Level-attitude position hold.  Landed and not asked to climb:
         rotors at idle, the vehicle stays on its feet (PX4's land detector
         keeping the thrust spooled down)."""
-        g = self.gains
         if self.landed and p_d[2] > x[2] - 0.1 and v_d[2] > -0.1:
             return self.idle
-        R = quat_to_rot(x[3:7])
-        a = g.kp_1_s2 * (p_d - x[0:3]) + g.kd_1_s * (v_d - x[7:10])
-        na = float(np.linalg.norm(a))
-        if na > g.acc_max_m_s2:
-            a *= g.acc_max_m_s2 / na
-        f_ned = self.m * (a - np.array([0.0, 0.0, self.g]))
-        Rd = rot_z(yaw_d)
-        eR = vee(0.5 * (Rd.T @ R - R.T @ Rd))
-        wn, z = g.att_wn_rad_s, g.att_zeta
-        tau = -(wn * wn * self.J) * eR - (2.0 * z * wn * self.J) * x[10:13]
-        lam, _ = self.airframe.allocate(np.r_[tau, R.T @ f_ned])
+        g, af = self.gains, self.airframe
+        lam = np.empty(6)
+        hold_thrust_into(x, np.asarray(p_d, float), np.asarray(v_d, float), float(yaw_d), self.m, self.g, self.J,
+                         g.kp_1_s2, g.kd_1_s, g.acc_max_m_s2, g.att_wn_rad_s, g.att_zeta,
+                         af.M, af.M_inv, af.weights, af.lam_min, af.lam_max, lam)
         return lam
+
+
+@njit
+def hold_thrust_into(x, p_d, v_d, yaw_d, mass, g, J, kp, kd, acc_max, wn, zeta, M, M_inv, weights, lam_min,
+                     lam_max, lam):
+    """The hold's rotor thrusts (N) into ``lam``: a position PD in NED
+    (acceleration saturated at ``acc_max``, m/s^2) with gravity compensated,
+    the attitude driven level at yaw ``yaw_d`` (rad) by a PD on the SO(3)
+    error with natural frequency ``wn`` (rad/s) and damping ``zeta``
+    (``J``: principal inertia, kg m^2, FRD), the wrench (tau body FRD, f
+    body FRD) allocated within the rotor limits.  ``x``: the fused state
+    (position NED, quaternion, velocity NED, body rates FRD)."""
+    R = quat_to_rot(x[3:7])
+    a = np.empty(3)
+    for i in range(3):
+        a[i] = kp * (p_d[i] - x[i]) + kd * (v_d[i] - x[7 + i])
+    na = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    if na > acc_max:
+        a *= acc_max / na
+    f_ned = np.empty(3)
+    for i in range(3):
+        f_ned[i] = mass * (a[i] - (g if i == 2 else 0.0))
+    Rd = rot_z(yaw_d)
+    eR = vee(0.5 * (mm(Rd.T.copy(), R) - mm(R.T.copy(), Rd)))
+    W = np.empty(6)
+    for i in range(3):
+        W[i] = -(wn * wn * J[i]) * eR[i] - (2.0 * zeta * wn * J[i]) * x[10 + i]
+    W[3:6] = mtv(R, f_ned)
+    allocate_into(M, M_inv, weights, lam_min, lam_max, W, lam)
