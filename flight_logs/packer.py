@@ -128,6 +128,11 @@ class RowPacker:
         self.itemsize = off
         self.plan = np.asarray(plan, np.int64).reshape(-1, 5)
         self._alloc(capacity)
+        # the byte views of the last arrays packed (a batch after batch: the
+        # same arrays); a structured dtype's view costs numpy a Python walk
+        # of its fields, ~25 us each
+        self._srcs: tuple = ()
+        self._views: tuple = ()
 
     def _alloc(self, capacity: int) -> None:
         self.raw = np.zeros((capacity, self.itemsize), np.uint8)
@@ -139,5 +144,19 @@ class RowPacker:
         n = b - a
         if n > self.raw.shape[0]:
             self._alloc(max(n, 2 * self.raw.shape[0]))
-        _pack_rows(self.raw, a, b, tuple(_bytes(x) for x in arrays), self.ts_src, self.plan)
+        _pack_rows(self.raw, a, b, self._byte_views(arrays), self.ts_src, self.plan)
         return self.raw[:n].tobytes()
+
+    def _byte_views(self, arrays) -> tuple:
+        """The arrays as (rows, row bytes) views, made again only for other
+        arrays; a non-contiguous array is copied (then never kept: the copy
+        would not see later rows)."""
+        srcs = self._srcs
+        if len(arrays) == len(srcs) and all(x is y for x, y in zip(arrays, srcs)):
+            return self._views
+        views = tuple(_bytes(x) for x in arrays)
+        if all(x.flags.c_contiguous for x in arrays):
+            self._srcs, self._views = tuple(arrays), views
+        else:
+            self._srcs, self._views = (), ()
+        return views
