@@ -258,7 +258,9 @@ def test_bad_states_duplicates_and_reorders_at_the_app_are_counted_and_the_fligh
         try:
             while not stop.is_set():
                 time.sleep(0.1)
-                if len(last) < 3:
+                # only while the app flies: it still listens while it lands, so
+                # every injection is counted (puts after it closed never are)
+                if len(last) < 3 or getattr(box.get("app"), "stage", None) != "flight":
                     continue
                 cur = REG.decode("VehicleOdometry", last[-1])
                 old = REG.decode("VehicleOdometry", last[-2])
@@ -277,6 +279,7 @@ def test_bad_states_duplicates_and_reorders_at_the_app_are_counted_and_the_fligh
             s.close()
 
     def on_app(app):
+        box["app"] = app
         box["t"] = threading.Thread(target=inject, args=(box["endpoint"],), daemon=True)
         box["t"].start()
 
