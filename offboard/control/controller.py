@@ -19,6 +19,7 @@ outputs) are declared once in :mod:`offboard.control.records`.
 """
 from __future__ import annotations
 
+import math
 
 import numpy as np
 
@@ -34,6 +35,7 @@ from .tank import tank_credit, tank_debit, tank_gate
 #: battery sag (a fraction of the thrust per second)
 SCALE_MAX = 0.4
 SAG_MAX_1_S = 0.01
+IDJ_N = rc.IDJ_N
 
 
 @njit
@@ -244,6 +246,142 @@ def _scale_id_solve(cs, M, R, ridge, common_ridge, lim_t, sag, median_prior, dra
     for j in range(6):
         cs.id_scale0[j] = min(1.0 + SCALE_MAX, max(1.0 - SCALE_MAX, 1.0 - th[6 + j]))
     cs.id_sag_1_s = min(SAG_MAX_1_S, max(0.0, th[12]))
+    fI = mv(R, th[3:6])
+    for i in range(3):
+        cs.learnt_torque_Nm[i] = min(lim_t, max(-lim_t, -th[i]))
+        cs.learnt_force_N[i] = -fI[i]
+    cs.id_done = 1.0
+
+
+@njit
+def _scale_id_joint_accumulate(cs, M, W_hat, Wl, T, m, Ko, Ts):
+    """One free-flight sample of the joint identification (the common level
+    referenced to the inertia).  With the model's mass m, the true m' and
+    the CoM at c from the geometric centre O, the estimate besides W_l is
+
+        y_tau = M_tau diag(lambda) e + rho t (M lambda)_tau + c_tau - [F]x c_com
+        y_f   = M_f diag(lambda) e + rho t (M lambda)_f + c_f + b * v
+                + mu (M lambda)_f + m ([alpha]x + [omega]x^2) c_com
+
+    (F = (M lambda)_f the rotors' force, alpha the body's angular
+    acceleration over the period).  The free column mu takes what free
+    flight cannot tell from a common scale in the force rows (m a = s F: a
+    mass error), so the scales' common level is read from the torque rows
+    alone, whose reference is the inertia (J alpha = s tau; the yaw of the
+    tare manoeuvre); the CoM columns keep the yaw's sideways swing of the
+    CoM (m alpha x c) and the lever of the rotors' force about O out of the
+    scales.  Every column goes through the observer's own first-order
+    filter (row i: a_i = exp(-K_o,i Ts)), as the estimate does."""
+    w = T[:3]
+    if cs.idj_w_ok < 0.5:
+        return
+    al = np.empty(3)
+    wm = np.empty(3)
+    for k in range(3):
+        al[k] = (w[k] - cs.idj_w_prev[k]) / Ts
+        wm[k] = 0.5 * (w[k] + cs.idj_w_prev[k])
+    lam = cs.rotor_thrust
+    ml = mv(M, lam)
+    t = cs.id_t
+    y = np.empty(6)
+    for i in range(6):
+        y[i] = W_hat[i] - Wl[i]
+    # the raw regressor of this period, row by row
+    phi = np.zeros((6, IDJ_N))
+    for i in range(6):
+        phi[i, i] = 1.0
+        for j in range(6):
+            phi[i, 6 + j] = M[i, j] * lam[j]
+        phi[i, 12] = t * ml[i]
+    F0, F1, F2 = ml[3], ml[4], ml[5]
+    # torque rows: -[F]x c_com  (c x F: the rotors' force about the CoM, not O)
+    phi[0, 18] = F2
+    phi[0, 19] = -F1
+    phi[1, 17] = -F2
+    phi[1, 19] = F0
+    phi[2, 17] = F1
+    phi[2, 18] = -F0
+    # force rows: drag, mass, m ([alpha]x + [omega]x^2) c_com
+    ww = wm[0] * wm[0] + wm[1] * wm[1] + wm[2] * wm[2]
+    for k in range(3):
+        phi[3 + k, 13 + k] = T[3 + k]
+        phi[3 + k, 16] = ml[3 + k]
+        for q in range(3):
+            # [omega]x^2 = omega omega^T - |omega|^2 I
+            phi[3 + k, 17 + q] = m * (wm[k] * wm[q] - (ww if k == q else 0.0))
+    phi[3, 18] += -m * al[2]
+    phi[3, 19] += m * al[1]
+    phi[4, 17] += m * al[2]
+    phi[4, 19] += -m * al[0]
+    phi[5, 17] += -m * al[1]
+    phi[5, 18] += m * al[0]
+    cs.idj_n += 1.0
+    for i in range(6):
+        a = math.exp(-Ko[i] * Ts)
+        for c in range(IDJ_N):
+            cs.idj_phi[i, c] = a * cs.idj_phi[i, c] + (1.0 - a) * phi[i, c]
+    P = cs.idj_phi
+    for c in range(IDJ_N):
+        acc = 0.0
+        for i in range(6):
+            acc += P[i, c] * y[i]
+        cs.idj_b[c] += acc
+        for d in range(c, IDJ_N):
+            acc = 0.0
+            for i in range(6):
+                acc += P[i, c] * P[i, d]
+            cs.idj_A[c, d] += acc
+
+
+@njit
+def _scale_id_joint_solve(cs, M, R, ridge, common_ridge, lim_t, sag, drag):
+    """Ridge least squares for the joint identification's 20 unknowns, then
+    as _scale_id_solve: the scales (their common level now from the data,
+    no prior), the sag, and W_l = -(the constant model error at the window's
+    mean thrusts: c, the mass column's share mu (M mean lambda)_f -- the
+    weight error -- and the CoM's lever of that force)."""
+    n = cs.idj_n
+    A = np.empty((IDJ_N, IDJ_N))
+    b = cs.idj_b.copy()
+    for c in range(IDJ_N):
+        for d in range(c, IDJ_N):
+            A[c, d] = cs.idj_A[c, d]
+            A[d, c] = cs.idj_A[c, d]
+    for i in range(6):
+        A[6 + i, 6 + i] += ridge * n
+        for j in range(6):
+            A[6 + i, 6 + j] -= (1.0 - common_ridge) * ridge * n / 6.0
+    A[12, 12] += 1e-9 * n if sag else 1e12
+    for k in range(3):
+        A[13 + k, 13 + k] += 1e-6 * n if drag else 1e12
+        A[17 + k, 17 + k] += 1e-9 * n
+    A[16, 16] += 1e-9 * n
+    th = np.empty(IDJ_N)
+    if n < 1.0 or not cholesky_solve(A, b, th, 1e-12):
+        for j in range(6):
+            cs.id_scale0[j] = 1.0
+        cs.id_done = 1.0
+        return
+    mu = th[16]
+    com = th[17:20]
+    lbar = cs.id_sl / max(cs.id_n, 1.0)
+    ml = mv(M, lbar)
+    Fb = ml[3:6]
+    # the constant part at the mean thrusts: + mu F (force) - [F]x c (torque)
+    cx = Fb[1] * com[2] - Fb[2] * com[1]
+    cy = Fb[2] * com[0] - Fb[0] * com[2]
+    cz = Fb[0] * com[1] - Fb[1] * com[0]
+    th[0] -= cx
+    th[1] -= cy
+    th[2] -= cz
+    for k in range(3):
+        th[3 + k] += mu * Fb[k]
+    for j in range(6):
+        cs.id_scale0[j] = min(1.0 + SCALE_MAX, max(1.0 - SCALE_MAX, 1.0 - th[6 + j]))
+    cs.id_sag_1_s = min(SAG_MAX_1_S, max(0.0, th[12]))
+    cs.idj_mass = mu
+    for k in range(3):
+        cs.idj_com_m[k] = com[k]
     fI = mv(R, th[3:6])
     for i in range(3):
         cs.learnt_torque_Nm[i] = min(lim_t, max(-lim_t, -th[i]))
@@ -605,11 +743,21 @@ def controller_step(cs, meas, ref, sp, model, out):
             if sp.scale_id_ridge_N2 > 0.0 and cs.id_done < 0.5 and cs.learnt_s >= 2.0 * sp.learn_tc_s:
                 # (after W_l has settled: the lift-off, feet still loaded, is not a model error)
                 _scale_id_accumulate(cs, M, W_hat, Wl, vb, np.exp(-Ko[2] * Ts))
+                if sp.inertia_common > 0.5:
+                    _scale_id_joint_accumulate(cs, M, W_hat, Wl, T, m, Ko, Ts)
     elif (sp.learn_tc_s > 0.0 and sp.scale_id_ridge_N2 > 0.0 and cs.id_done < 0.5 and ref.tare < 0.5
           and cs.id_n > 0.0 and cs.id_n * Ts >= 3.0 * sp.learn_tc_s):
         # the free phases are over: solve the rotors' scales once
-        _scale_id_solve(cs, M, R, sp.scale_id_ridge_N2, sp.scale_id_common_ridge, sp.learn_max_Nm, sp.sag_id > 0.5, sp.median_prior > 0.5,
-                        sp.drag_id > 0.5, sp.yaw_common > 0.5, sp.yaw_min_Nm)
+        if sp.inertia_common > 0.5:
+            _scale_id_joint_solve(cs, M, R, sp.joint_ridge_N2, sp.scale_id_common_ridge, sp.learn_max_Nm,
+                                  sp.sag_id > 0.5, sp.drag_id > 0.5)
+        else:
+            _scale_id_solve(cs, M, R, sp.scale_id_ridge_N2, sp.scale_id_common_ridge, sp.learn_max_Nm, sp.sag_id > 0.5,
+                            sp.median_prior > 0.5, sp.drag_id > 0.5, sp.yaw_common > 0.5, sp.yaw_min_Nm)
+    if sp.inertia_common > 0.5:
+        # the joint identification's angular acceleration: the rate a period ago
+        cs.idj_w_prev[:] = T[:3]
+        cs.idj_w_ok = 1.0
 
     # -- command frame: a move is paid by the tank (or held) ----------------
     pE = p + mv(R, r_tip)
@@ -756,7 +904,10 @@ def controller_step(cs, meas, ref, sp, model, out):
                 a1 += A[1, j]
                 a2 += A[2, j]
             na = a0 * a0 + a1 * a1 + a2 * a2
-            if na > 1e-6 and sp.scale_common_gain > 0.0:
+            # (not after the joint identification: the tip moment weighs the rotors
+            # against the weight's lever, m g x r, so a common scale it corrects is a
+            # mass error again -- the confusion the joint fit removed)
+            if na > 1e-6 and sp.scale_common_gain > 0.0 and sp.inertia_common < 0.5:
                 g = (a0 * me[0] + a1 * me[1] + a2 * me[2]) / na
                 cs.id_common = min(SCALE_MAX, max(-SCALE_MAX, cs.id_common + sp.scale_common_gain * ks * g * (1.0 + cs.id_common)))
         elif nA > 1e-6:
@@ -996,6 +1147,8 @@ class Controller:
         sp["drag_id"] = 1.0 if c.thrust_scale_identification_drag else 0.0
         sp["yaw_common"] = 1.0 if c.thrust_scale_common_from_yaw else 0.0
         sp["yaw_min_Nm"] = c.thrust_scale_yaw_excitation_min_Nm
+        sp["inertia_common"] = 1.0 if c.thrust_scale_common_from_inertia else 0.0
+        sp["joint_ridge_N2"] = c.thrust_scale_joint_ridge_N2
         self.state = rc.new(rc.STATE)
         self.out = rc.new(rc.OUTPUTS)
         self.tank_enabled = bool(tk.enabled)

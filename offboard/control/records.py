@@ -103,6 +103,8 @@ PARAMETERS = np.dtype([
     ("drag_id", FLAG),                # 1: the identification fits a drag term linear in the body velocity
     ("yaw_common", FLAG),             # 1: the scales' common level is read from the yaw torques of the tare manoeuvre when it turned the vehicle enough
     ("yaw_min_Nm", F8),               # N m, the least RMS variation of the rotors' yaw torque for that reading
+    ("inertia_common", FLAG),         # 1: the joint identification (mass and CoM columns; the common level referenced to the inertia)
+    ("joint_ridge_N2", F8),           # N^2, ridge per sample on the rotor scales of the joint identification
     ("sag_id", FLAG),                 # 1: the identification includes a battery sag linear in time
     ("scale_id_common_ridge", F8),    # 1, the identification's ridge on the scales' common direction / the ridge
     ("scale_tc_s", F8),               # s, time constant of the in-contact rotor thrust-scale learning (0: off)
@@ -125,6 +127,9 @@ MODEL = np.dtype([
 #: Periods of delivered wrench the latency prediction can look back (its
 #: ceiling: HISTORY - 1 periods of state age).
 HISTORY = 32
+#: unknowns of the joint free-flight identification (controller._scale_id_joint_*):
+#: constant wrench 6, rotor scale errors 6, battery sag 1, linear drag 3, mass 1, CoM 3
+IDJ_N = 20
 
 #: What the controller carries from one period to the next.
 STATE = np.dtype([
@@ -180,6 +185,14 @@ STATE = np.dtype([
     ("id_yaw_sxy", F8),             # sum of x y
     ("id_yaw_stxx", F8),            # s, sum of t x^2 (when the yaw excitation happened: the sag by then is not a scale error)
     ("id_common_yaw", F8),          # 1, the scales' mean error read from the yaw torques (NaN: not enough yaw excitation)
+    ("idj_phi", F8, (6, IDJ_N)),    # the joint identification's regressor through the observer's first-order filter (row i: exp(-K_o,i Ts))
+    ("idj_A", F8, (IDJ_N, IDJ_N)),  # its normal matrix, sum of phi^T phi
+    ("idj_b", F8, IDJ_N),           # sum of phi^T y
+    ("idj_n", F8),                  # its samples
+    ("idj_w_prev", F8, 3),          # rad/s, the previous period's body rate (the angular acceleration over a period)
+    ("idj_w_ok", FLAG),             # 1 once idj_w_prev holds a rate
+    ("idj_mass", F8),               # 1, identified (m_true - m_model) / m_true (the force rows' common level: the mass error)
+    ("idj_com_m", F8, 3),           # m, identified centre of mass relative to the geometric centre, FRD
     ("id_scale0", F8, 6),           # 1, identified thrust scale of each rotor at t = 0
     ("id_common", F8),              # 1, common thrust-scale correction learnt in contact (tip moment) after the identification
     ("id_sag_1_s", F8),             # 1/s, identified battery sag: every scale falls by this fraction per second
