@@ -97,6 +97,10 @@ def tracking_lines(res) -> list[str]:
         out.append(f"  feasible by statics: {sum(bool(v.get('tracks')) for v in fe)}/{len(fe)} <= {bound:g} N"
                    f"   infeasible (a rotor outside its limits at the commanded attitude and force): {len(inf)}"
                    f" ({sum(bool(v.get('tracks')) for v in inf)} of them <= {bound:g} N anyway)")
+        uno = [v for v in vs if v.get("common_gain") and not v["common_gain"]["observable"]]
+        if uno:
+            out.append(f"  common thrust gain unobservable by free flight (mass and inertia both off the model): "
+                       f"{len(uno)} ({sum(bool(v.get('tracks')) for v in uno)} of them <= {bound:g} N)")
     return out
 
 

@@ -87,3 +87,46 @@ def statics_reason(st: dict) -> str:
     side = "at least" if st["worst_thrust_N"] < st["worst_limit_N"] else "at most"
     return (f"infeasible by statics (true mass, CoM, rotor factors, sag, wind): {at} rotor {st['worst_rotor']} "
             f"would need {st['worst_thrust_N']:+.2f} N, it can give {side} {st['worst_limit_N']:.2f} N")
+
+
+#: relative difference below which a true quantity counts as the model's own
+REFERENCE_EPS = 1e-9
+
+
+def common_gain_statics(cfg, sc) -> dict:
+    """What free flight can tell of the rotors' common thrust gain.  With
+    only the fused pose and twist, a vehicle whose mass, inertia and rotor
+    gains are all k x the model's flies every free manoeuvre exactly as the
+    model does (m a = s F - m g, J alpha = s tau: every term scales by k), so
+    free flight reads only gain/mass (translation) and gain/inertia
+    (rotation, the yaw); the gain itself needs one of them known.  From the
+    true vehicle against the controller's model: the rotors' common gain
+    (their median over the thrust curve, at full battery), the mass and yaw
+    inertia ratios, whether a reference is exact (``observable``), and the
+    gain the identification in use leaves unread -- the median prior
+    assumes the median rotor is on its curve; the inertia-referenced fit
+    (``controller.thrust_scale_common_from_inertia``) reads gain x J_model /
+    J_true -- with the push error it predicts at the peak force."""
+    v = true_vehicle(cfg, sc)
+    m = cfg.vehicle
+    g = float(np.median(rotor_factors(v)))
+    mr = float(v.mass_kg) / float(m.mass_kg)
+    jr = float(v.inertia_kg_m2[2]) / float(m.inertia_kg_m2[2])
+    by_inertia = bool(cfg.controller.thrust_scale_common_from_inertia)
+    left = jr if by_inertia else g
+    f = max((peak_force_N(ph) for ph in sc.phases if ph.tracking), default=0.0)
+    return {"gain": g, "mass_ratio": mr, "inertia_ratio": jr,
+            "observable": bool(abs(jr - 1.0) <= REFERENCE_EPS or abs(mr - 1.0) <= REFERENCE_EPS),
+            "estimator": "inertia" if by_inertia else "median prior", "gain_left": left,
+            "force_N": f, "push_error_N": (left - 1.0) * f}
+
+
+def common_gain_reason(cg: dict) -> str:
+    """One line: the common thrust gain a run's free flight leaves unread."""
+    obs = ("observable against the inertia (the yaw; mass off by x{:.3f})".format(cg["mass_ratio"])
+           if abs(cg["inertia_ratio"] - 1.0) <= REFERENCE_EPS else
+           "observable against the mass" if cg["observable"] else
+           "unobservable by free flight (mass x{:.3f} and inertia x{:.3f} both off the model: only gain/mass and "
+           "gain/inertia show)".format(cg["mass_ratio"], cg["inertia_ratio"]))
+    return (f"common thrust gain {cg['gain']:.3f} (median rotor over its curve), {obs}; the identification in use "
+            f"({cg['estimator']}) leaves x{cg['gain_left']:.3f}: {cg['push_error_N']:+.2f} N at {cg['force_N']:.3g} N")

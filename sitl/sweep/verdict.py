@@ -46,7 +46,7 @@ from flight_logs.summary import contact_events, energy_excess, max_generation
 from offboard.airframe import allocation_matrix
 from offboard.control.records import all_finite, wrench6
 from sitl.inproc import SimResult
-from sitl.sweep.statics import contact_statics, statics_reason
+from sitl.sweep.statics import common_gain_reason, common_gain_statics, contact_statics, statics_reason
 
 BOX_M = 2.0               # m, half-size of the box around the contact point
 GROUND_CLEARANCE_M = 0.2  # m, CoM above the ground plane (feet are 0.12 m below it)
@@ -148,6 +148,8 @@ def judge(res: SimResult) -> dict:
         # the push physically possible at the commanded attitude (true vehicle, rotor limits)?
         "feasible": statics["feasible"],
         "statics": statics,
+        # the rotors' common thrust gain: what free flight can and cannot tell of it
+        "common_gain": common_gain_statics(cfg, sc),
         "passive": passive,
         "stable": stable,
         "tank_ok": tank_ok,
@@ -197,4 +199,6 @@ def failed_checks(v: dict) -> list[str]:
         out.append("tracking RMS error " + ("n/a" if rms is None else f"{rms:.3g} N") + " above the spec's bound")
         if v.get("statics"):
             out.append(statics_reason(v["statics"]))
+        if v.get("common_gain"):
+            out.append(common_gain_reason(v["common_gain"]))
     return out
