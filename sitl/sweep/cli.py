@@ -55,7 +55,10 @@ def save_failures(res: SweepResult, out_dir, max_saved: int) -> dict:
                 "Written by the sweep; each file reproduces alone (`hexa sim --transport inproc --scenario FILE`).",
                 "\"infeasible by statics\": at the commanded attitude and peak force no rotor solution within the",
                 "true rotors' limits exists (true mass, CoM, thrust factors, sag at the flight's end, steady wind):",
-                "outside the envelope of a push at the operator's attitude, whatever the controller.", "",
+                "outside the envelope of a push at the operator's attitude, whatever the controller.",
+                "\"common thrust gain\": the rotors' median gain over their curve; free flight reads only gain/mass and",
+                "gain/inertia, so it is observable against the inertia or the mass when the model has one right, else",
+                "unobservable by free flight; the push error is what the identification in use leaves of it.", "",
                 "| file | why |", "|---|---|"]
         (Path(out_dir) / "failures.md").write_text("\n".join(head + rows) + "\n")
     return saved
