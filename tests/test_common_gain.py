@@ -89,3 +89,16 @@ def test_the_sweep_labels_the_common_gain_of_each_run_from_the_true_vehicle():
     r_fm, r_rb = common_gain_reason(cg_fm), common_gain_reason(cg_rb)
     assert "observable against the inertia" in r_fm and "unobservable by free flight" in r_rb
     assert "\n" not in r_fm + r_rb
+
+
+def test_without_a_yaw_in_the_manoeuvre_the_inertia_referenced_fit_keeps_the_median_prior_flight_for_flight():
+    """The common level needs the yaw: with the default manoeuvre (no yaw)
+    the joint fit has nothing to read it from, so the flight with it on is
+    the flight with it off, byte for byte (scales, wrenches, tank, truth)."""
+    faults = ("scenario.plant.weak_rotor=4", "scenario.plant.mass_kg=1.84") + STRONG
+    cfg_on, sc_on = load_flight(None, list(INERTIA + faults), "paper-experiment")
+    cfg_off, sc_off = load_flight(None, list(faults), "paper-experiment")
+    a, b = run_inproc(cfg_on, sc_on).record, run_inproc(cfg_off, sc_off).record
+    assert a.n == b.n
+    assert a.out[:a.n].tobytes() == b.out[:b.n].tobytes()
+    assert a.truth[:a.n].tobytes() == b.truth[:b.n].tobytes()

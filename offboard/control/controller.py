@@ -386,7 +386,21 @@ def _scale_id_joint_solve(cs, M, R, ridge, common_ridge, lim_t, sag, drag):
     for i in range(3):
         cs.learnt_torque_Nm[i] = min(lim_t, max(-lim_t, -th[i]))
         cs.learnt_force_N[i] = -fI[i]
+    cs.idj_used = 1.0
     cs.id_done = 1.0
+
+
+@njit
+def _yaw_excited(cs, yaw_min):
+    """Did the free phases turn the vehicle enough to read the common level
+    from the yaw (RMS variation of the rotors' filtered yaw torque above
+    yaw_min, N m)?  Without it the joint fit's common level would rest on
+    its ridge alone, so the median prior stays."""
+    ny = cs.id_yaw_n
+    if ny <= 1.0:
+        return False
+    vxx = cs.id_yaw_sxx - cs.id_yaw_sx * cs.id_yaw_sx / ny
+    return vxx > yaw_min * yaw_min * ny
 
 
 @njit
@@ -748,7 +762,7 @@ def controller_step(cs, meas, ref, sp, model, out):
     elif (sp.learn_tc_s > 0.0 and sp.scale_id_ridge_N2 > 0.0 and cs.id_done < 0.5 and ref.tare < 0.5
           and cs.id_n > 0.0 and cs.id_n * Ts >= 3.0 * sp.learn_tc_s):
         # the free phases are over: solve the rotors' scales once
-        if sp.inertia_common > 0.5:
+        if sp.inertia_common > 0.5 and _yaw_excited(cs, sp.yaw_min_Nm):
             _scale_id_joint_solve(cs, M, R, sp.joint_ridge_N2, sp.scale_id_common_ridge, sp.learn_max_Nm,
                                   sp.sag_id > 0.5, sp.drag_id > 0.5)
         else:
@@ -907,7 +921,7 @@ def controller_step(cs, meas, ref, sp, model, out):
             # (not after the joint identification: the tip moment weighs the rotors
             # against the weight's lever, m g x r, so a common scale it corrects is a
             # mass error again -- the confusion the joint fit removed)
-            if na > 1e-6 and sp.scale_common_gain > 0.0 and sp.inertia_common < 0.5:
+            if na > 1e-6 and sp.scale_common_gain > 0.0 and cs.idj_used < 0.5:
                 g = (a0 * me[0] + a1 * me[1] + a2 * me[2]) / na
                 cs.id_common = min(SCALE_MAX, max(-SCALE_MAX, cs.id_common + sp.scale_common_gain * ks * g * (1.0 + cs.id_common)))
         elif nA > 1e-6:

@@ -193,6 +193,7 @@ STATE = np.dtype([
     ("idj_w_ok", FLAG),             # 1 once idj_w_prev holds a rate
     ("idj_mass", F8),               # 1, identified (m_true - m_model) / m_true (the force rows' common level: the mass error)
     ("idj_com_m", F8, 3),           # m, identified centre of mass relative to the geometric centre, FRD
+    ("idj_used", FLAG),             # 1: the scales came from the joint identification (the flight yawed enough to read it)
     ("id_scale0", F8, 6),           # 1, identified thrust scale of each rotor at t = 0
     ("id_common", F8),              # 1, common thrust-scale correction learnt in contact (tip moment) after the identification
     ("id_sag_1_s", F8),             # 1/s, identified battery sag: every scale falls by this fraction per second
