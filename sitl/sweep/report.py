@@ -104,6 +104,10 @@ def tracking_lines(res) -> list[str]:
             span = f", tilt median {np.median(ok_t):.2f} deg, largest {max(ok_t):.2f} deg" if ok_t else ""
             out.append(f"    of the infeasible, feasible at a small tilt from the commanded attitude (statics, "
                        f"<= {MAX_TILT_DEG:g} deg): {len(ok_t)}/{len(inf)}{span}")
+        uno = [v for v in vs if v.get("common_gain") and not v["common_gain"]["observable"]]
+        if uno:
+            out.append(f"  common thrust gain unobservable by free flight (mass and inertia both off the model): "
+                       f"{len(uno)} ({sum(bool(v.get('tracks')) for v in uno)} of them <= {bound:g} N)")
     return out
 
 
