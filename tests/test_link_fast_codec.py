@@ -94,3 +94,40 @@ def test_an_endpoint_hands_out_a_new_message_per_datagram_unless_told_to_reuse()
         ep.send(MESSAGES[0])
         got += peer.feed(rx.read(1)[0])
     assert len(got) == 2 and got[0] is not got[1]
+
+
+@pytest.mark.parametrize("order", [1, -1], ids=["long_first", "short_first"])
+def test_one_endpoint_packing_messages_of_every_length_in_turn_sends_pymavlinks_bytes_for_each(order):
+    """The fast encoder packs every frame into one buffer of the endpoint: a
+    short (or truncated) frame after a long one carries none of its bytes."""
+    rx, ep, peer = _pair()
+    ref = mav.MAVLink(None, srcSystem=1, srcComponent=1)
+    for msg in (MESSAGES + MESSAGES[::-1])[::order]:
+        ref.seq = ep.mav.seq
+        want = msg.pack(ref)
+        ep.send(msg)
+        assert bytes(rx.read(1)[0]) == want, msg.get_type()
+
+
+@pytest.mark.parametrize("msg", MESSAGES[:3], ids=lambda m: m.get_type())
+def test_a_frame_with_a_truncated_payload_is_read_as_pymavlink_reads_it(msg):
+    """A sender may drop any trailing zero bytes of a payload (MAVLink 2):
+    the fast decoder pads what is missing, as pymavlink does."""
+    import copy
+    m = copy.deepcopy(msg)
+    for name in ("pose_covariance", "velocity_covariance"):
+        if hasattr(m, name):
+            setattr(m, name, [0.0] * 21)
+    for name in ("frame_id", "child_frame_id", "reset_counter", "estimator_type", "quality",
+                 "group_mlx", "target_system", "target_component"):
+        if hasattr(m, name):
+            setattr(m, name, 0)
+    rx, ep, peer = _pair()
+    ep.send(m)
+    data = rx.read(1)[0]
+    assert data[1] < type(m).unpacker.size            # the payload was truncated on the wire
+    back = peer.feed(data)
+    slow = mav.MAVLink(None).parse_buffer(bytes(data))
+    assert len(back) == 1 and len(slow) == 1
+    for name in m.get_fieldnames():
+        assert _same(getattr(back[0], name), getattr(slow[0], name)), name

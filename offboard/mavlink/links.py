@@ -456,9 +456,19 @@ def _crc(buf, extra: int) -> int:
     return c.crc
 
 
-def _decode_odometry(payload: bytes, m=None):
-    """The message of ``payload``; into ``m`` (an ODOMETRY message to reuse) if given."""
-    t = _ODOM.unpacker.unpack(payload.ljust(_ODOM_SIZE, b"\0"))
+def _unpack_payload(unpacker, frame):
+    """The payload fields of a whole MAVLink 2 frame (header, payload, CRC):
+    read in place when the payload is full length, else zero-padded first
+    (MAVLink 2 drops a payload's trailing zero bytes)."""
+    n = frame[1]
+    if n == unpacker.size:
+        return unpacker.unpack_from(frame, 10)
+    return unpacker.unpack(bytes(frame[10:10 + n]).ljust(unpacker.size, b"\0"))
+
+
+def _decode_odometry(frame, m=None):
+    """The message of ``frame``; into ``m`` (an ODOMETRY message to reuse) if given."""
+    t = _unpack_payload(_ODOM.unpacker, frame)
     if m is None:
         return _ODOM(t[0], t[56], t[57], t[1], t[2], t[3], list(t[4:8]), t[8], t[9], t[10], t[11], t[12], t[13],
                      list(t[14:35]), list(t[35:56]), t[58], t[59], t[60])
@@ -470,8 +480,8 @@ def _decode_odometry(payload: bytes, m=None):
     return m
 
 
-def _decode_actuator(payload: bytes, m=None):
-    t = _ACT.unpacker.unpack(payload.ljust(_ACT_SIZE, b"\0"))
+def _decode_actuator(frame, m=None):
+    t = _unpack_payload(_ACT.unpacker, frame)
     if m is None:
         return _ACT(t[0], t[9], t[10], t[11], list(t[1:9]))
     m.time_usec, m.group_mlx, m.target_system, m.target_component, m.controls = t[0], t[9], t[10], t[11], list(t[1:9])
@@ -479,12 +489,14 @@ def _decode_actuator(payload: bytes, m=None):
 
 
 _odom_rest = [None, None, None, b""]     # covariances and tail last encoded, and their bytes
+_ODOM_REST_AT = 10 + _ODOM_HEAD.size     # where the covariances start in a frame
 
 
-def _payload_odometry(m) -> bytes:
+def _pack_odometry(buf, m) -> int:
+    """The payload of ``m`` packed into ``buf`` at 10 (after the header); its full length."""
     q = m.q
-    head = _ODOM_HEAD.pack(m.time_usec, m.x, m.y, m.z, q[0], q[1], q[2], q[3], m.vx, m.vy, m.vz,
-                           m.rollspeed, m.pitchspeed, m.yawspeed)
+    _ODOM_HEAD.pack_into(buf, 10, m.time_usec, m.x, m.y, m.z, q[0], q[1], q[2], q[3], m.vx, m.vy, m.vz,
+                         m.rollspeed, m.pitchspeed, m.yawspeed)
     # the covariances and the frame ids rarely change: encoded again only when they do
     c = _odom_rest
     tail = (m.frame_id, m.child_frame_id, m.reset_counter, m.estimator_type, m.quality)
@@ -492,31 +504,35 @@ def _payload_odometry(m) -> bytes:
         c[3] = b"".join((struct.pack("<21f", *m.pose_covariance), struct.pack("<21f", *m.velocity_covariance),
                          _ODOM_TAIL.pack(*tail)))
         c[0], c[1], c[2] = list(m.pose_covariance), list(m.velocity_covariance), tail
-    return head + c[3]
+    buf[_ODOM_REST_AT:10 + _ODOM_SIZE] = c[3]
+    return _ODOM_SIZE
 
 
-def _decode_timesync(payload: bytes, m=None):
-    t = _TSYNC.unpacker.unpack(payload.ljust(_TSYNC.unpacker.size, b"\0"))
+def _decode_timesync(frame, m=None):
+    t = _unpack_payload(_TSYNC.unpacker, frame)
     if m is None:
         return _TSYNC(*t)
     m.tc1, m.ts1 = t
     return m
 
 
-def _payload_timesync(m) -> bytes:
-    return _TSYNC.unpacker.pack(m.tc1, m.ts1)
+def _pack_timesync(buf, m) -> int:
+    _TSYNC.unpacker.pack_into(buf, 10, m.tc1, m.ts1)
+    return _TSYNC.unpacker.size
 
 
-def _payload_actuator(m) -> bytes:
+def _pack_actuator(buf, m) -> int:
     c = m.controls
-    return _ACT.unpacker.pack(m.time_usec, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7],
-                              m.group_mlx, m.target_system, m.target_component)
+    _ACT.unpacker.pack_into(buf, 10, m.time_usec, c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7],
+                            m.group_mlx, m.target_system, m.target_component)
+    return _ACT_SIZE
 
 
 _FAST_DECODE = {mavlink2.MAVLINK_MSG_ID_ODOMETRY: (_decode_odometry, _ODOM.crc_extra),
                 mavlink2.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: (_decode_actuator, _ACT.crc_extra),
                 mavlink2.MAVLINK_MSG_ID_TIMESYNC: (_decode_timesync, _TSYNC.crc_extra)}
-_FAST_ENCODE = {_ODOM: _payload_odometry, _ACT: _payload_actuator, _TSYNC: _payload_timesync}
+# type -> packs its payload into a frame buffer at 10 and returns the full payload length
+_FAST_ENCODE = {_ODOM: _pack_odometry, _ACT: _pack_actuator, _TSYNC: _pack_timesync}
 
 
 # ---------------------------------------------------------------------------
@@ -611,6 +627,8 @@ class MavlinkEndpoint:
         # app's link, the plant's server); off: a new object per message
         self.reuse_messages = False
         self._reused: dict[int, object] = {}
+        self._tx = bytearray(10 + 255 + 2)       # the fast encoder's frame: header, payload, CRC
+        self._tx_view = memoryview(self._tx)
 
     def _on_foreign(self, addr, nbytes: int) -> None:
         self.counters.rx_foreign += 1
@@ -629,14 +647,17 @@ class MavlinkEndpoint:
         mav = self.mav
         enc = None if self.signing else _FAST_ENCODE.get(type(msg))
         if enc is not None:
-            payload = enc(msg)
-            n = len(payload)
-            while n > 1 and payload[n - 1] == 0:     # MAVLink 2 payload truncation
+            # packed in place into the endpoint's frame buffer: the header, the
+            # payload (MAVLink 2 drops its trailing zero bytes), the CRC over a view
+            tx = self._tx
+            n = enc(tx, msg)
+            while n > 1 and tx[9 + n] == 0:
                 n -= 1
             mid = msg.id
-            head = _HDR.pack(253, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
-            body = head + (payload if n == len(payload) else payload[:n])
-            buf = body + _CRC.pack(_crc(memoryview(body)[1:], msg.crc_extra))
+            _HDR.pack_into(tx, 0, 253, n, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, mid & 0xFFFF, mid >> 16)
+            view = self._tx_view
+            _CRC.pack_into(tx, 10 + n, _crc(view[1:10 + n], msg.crc_extra))
+            buf = bytes(view[:12 + n])
         else:
             buf = msg.pack(mav)
         mav.seq = (mav.seq + 1) & 0xFF
@@ -670,13 +691,13 @@ class MavlinkEndpoint:
                 if self.reuse_messages:
                     m = self._reused.get(mid)
                     if m is None:
-                        m = self._reused[mid] = fast[0](data[10:-2])
+                        m = self._reused[mid] = fast[0](data)
                     else:
-                        fast[0](data[10:-2], m)
+                        fast[0](data, m)
                     h = m._header
                     h.compat_flags, h.mlen, h.seq, h.srcSystem, h.srcComponent = data[3], data[1], data[4], data[5], data[6]
                 else:
-                    m = fast[0](data[10:-2])
+                    m = fast[0](data)
                     m._header = mavlink2.MAVLink_header(m.id, 0, data[3], data[1], data[4], data[5], data[6])
                 m._msgbuf = data
                 m._signed = False
