@@ -131,3 +131,49 @@ def test_a_frame_with_a_truncated_payload_is_read_as_pymavlink_reads_it(msg):
     assert len(back) == 1 and len(slow) == 1
     for name in m.get_fieldnames():
         assert _same(getattr(back[0], name), getattr(slow[0], name)), name
+
+
+def _odometry(**kw):
+    f = dict(time_usec=4_000, frame_id=mav.MAV_FRAME_LOCAL_NED, child_frame_id=mav.MAV_FRAME_BODY_FRD,
+             x=0.1, y=-2.5, z=-1.0, q=[0.9, 0.1, -0.2, 0.3], vx=0.5, vy=0.0, vz=-0.25, rollspeed=0.01,
+             pitchspeed=0.0, yawspeed=3.0, pose_covariance=NAN21, velocity_covariance=NAN21, reset_counter=0,
+             estimator_type=mav.MAV_ESTIMATOR_TYPE_MOCAP, quality=100)
+    f.update(kw)
+    n = math.sqrt(sum(v * v for v in f["q"]))
+    if kw.get("q") is None:
+        f["q"] = [v / n for v in f["q"]]
+    return mav.MAVLink_odometry_message(**f)
+
+
+ODOMETRIES = {
+    "body_twist": _odometry(),
+    "ned_twist": _odometry(child_frame_id=mav.MAV_FRAME_LOCAL_NED),
+    "nan_position": _odometry(y=float("nan")),
+    "inf_rate": _odometry(yawspeed=float("inf")),
+    "non_unit_quaternion": _odometry(q=[0.5, 0.1, -0.2, 0.3]),
+    "zero_tail": _odometry(pose_covariance=[0.0] * 21, velocity_covariance=[0.0] * 21, frame_id=0,
+                           child_frame_id=0, estimator_type=0, quality=0),
+}
+
+
+@pytest.mark.parametrize("name", ODOMETRIES)
+def test_the_state_read_from_a_received_frames_bytes_is_the_state_read_from_its_fields(name):
+    """The app's decode reads an endpoint-decoded ODOMETRY's floats straight
+    from its frame: the same record bytes and the same verdict (NaN/inf and
+    non-unit quaternions refused, the record untouched) as from the fields."""
+    from offboard.control.records import MEASURED, new
+    from offboard.mavlink.codec import checked_state_from_odometry
+    msg = ODOMETRIES[name]
+    rx, ep, peer = _pair()
+    peer.reuse_messages = True
+    ep.send(msg)
+    got = peer.feed(rx.read(1)[0])[0]
+    assert isinstance(got._msgbuf, bytes) and len(got._msgbuf) == got._msgbuf[1] + 12
+    plain = mav.MAVLink(None).parse_buffer(bytes(got._msgbuf))[0]      # pymavlink's decode, its own buffer
+    a, b = new(MEASURED), new(MEASURED)
+    a["position"] = b["position"] = 7.0
+    ok_a, ok_b = checked_state_from_odometry(got, a), checked_state_from_odometry(plain, b)
+    assert ok_a == ok_b == (name in ("body_twist", "ned_twist", "zero_tail"))
+    assert a.tobytes() == b.tobytes()
+    if not ok_a:
+        assert (a["position"] == 7.0).all()
