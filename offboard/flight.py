@@ -196,8 +196,8 @@ class FlightComputer:
     def tick(self, t: float, meas):
         """Controller output (OUTPUTS record) for the state ``meas`` (MEASURED
         record) measured at flight time t."""
-        self.phase = self.mission.phase_index(t)
         ref = self.mission.reference(t)
+        self.phase = self.mission.phase
         return self.controller.step(meas, ref)
 
     @property

@@ -17,7 +17,7 @@ import numpy as np
 
 from .config import (ConfigError, MissionConfig, PlantConfig, VehicleConfig, _f, _fl, apply_set, build, config_from_dict, deep_merge, length,
                      load_config, non_negative, positive, read_toml, to_dict, validate_plant)
-from .control.records import REFERENCE, new as new_record
+from .control.records import REFERENCE, assign as assign_record, new as new_record
 from .geometry import euler_to_rot
 
 
@@ -194,6 +194,22 @@ class Mission:
         self.dirs = [np.asarray(p.direction, float) / np.linalg.norm(p.direction) for p in sc.phases]
         self.ref = new_record(REFERENCE)
         self._pos = np.zeros(3)
+        self.phase = 0                      # the phase of the last reference asked for
+        # per phase: the record of its constant part (what a phase without a
+        # ramp, a tare manoeuvre or a varying force asks all along), copied in
+        # whole each period; the parts that vary are written over it
+        self._constant = []
+        self._force_varies = []
+        for i, ph in enumerate(sc.phases):
+            c = new_record(REFERENCE)
+            c["command_position"] = self.pos[i]
+            c["command_rotation"] = self.rot[i]
+            c["force_cmd_N"] = ph.force_N if ph.tracking else 0.0
+            c["direction"] = self.dirs[i]
+            c["tracking"] = 1.0 if ph.tracking else 0.0
+            c["tare"] = 1.0 if ph.tare else 0.0
+            self._constant.append(c)
+            self._force_varies.append(bool(ph.tracking and (ph.force_steps_N or (ph.force_amp_N and ph.force_freq_hz))))
 
     def phase_index(self, t: float) -> int:
         return max(0, bisect.bisect_right(self.t0, t) - 1)
@@ -214,18 +230,21 @@ class Mission:
 
     def reference(self, t: float, out=None):
         """The REFERENCE record at flight time t, written into ``out`` (default:
-        this mission's own record, overwritten by the next call)."""
-        i = self.phase_index(t)
+        this mission's own record, overwritten by the next call); ``phase``
+        is then the phase of t."""
+        i = self.phase = self.phase_index(t)
         ph = self.phases[i]
         r = self.ref if out is None else out
+        if isinstance(r, np.ndarray):
+            assign_record(r, self._constant[i])
+        else:                               # a row of a record array (numpy.void): field by field
+            for name in REFERENCE.names:
+                r[name] = self._constant[i][name]
         in_ramp = ph.ramp_s > 0 and i > 0 and t - ph.t0_s < ph.ramp_s
         if in_ramp:
             s = (t - ph.t0_s) / ph.ramp_s
             p0, p1 = self.pos[i - 1], self.pos[i]
             r["command_position"] = p0 + s * (p1 - p0)
-        else:
-            r["command_position"] = self.pos[i]
-        r["command_rotation"] = self.rot[i]
         ex = self.excitation[i]
         if ex is not None and not in_ramp:
             d = excitation_offset(ex, t - ph.t0_s)
@@ -234,10 +253,8 @@ class Mission:
                 Rd = euler_to_rot(d[3], d[4], d[5])
                 r["command_rotation"] = self.rot[i] @ Rd
                 r["command_position"] = r["command_position"] + self.rot[i] @ (Rd @ self.r_tip - self.r_tip)
-        r["force_cmd_N"] = self.force(i, t) if ph.tracking else 0.0
-        r["direction"] = self.dirs[i]
-        r["tracking"] = 1.0 if ph.tracking else 0.0
-        r["tare"] = 1.0 if ph.tare else 0.0
+        if self._force_varies[i]:
+            r["force_cmd_N"] = self.force(i, t)
         return r
 
 
