@@ -316,7 +316,9 @@ class OffboardApp:
         st = self.stats
         st["received"] += 1
         if last >= 0 and self._t0_us is not None and self.commanding:
-            st["lost"] += max(0, int(round((tu - last) / self.Ts_us)) - 1)
+            periods = int(round((tu - last) / self.Ts_us))     # since the last state: 1 unless states were lost
+            if periods > 1:
+                st["lost"] += periods - 1
         x = self._x_new
         assign_record(x, x_in)
         self._last_tu = tu
