@@ -322,7 +322,7 @@ class OffboardApp:
         x = self._x_new
         assign_record(x, x_in)
         self._last_tu = tu
-        self._last_state_wall = time.monotonic()
+        self._last_state_wall = now = time.monotonic()
         self._n_states += 1
         win = self._window
         if win is not None:
@@ -360,7 +360,7 @@ class OffboardApp:
             self.link.warn("late state", "state at %d us reached us %.1f ms ago (limit %.1f ms): not commanded",
                            tu, age_ns / 1e6, self.max_state_age_ns / 1e6)
             return
-        gap = time.monotonic() - self._last_cmd_wall
+        gap = now - self._last_cmd_wall          # (the state came now)
         if self._t0_us is not None and gap > self.watchdog.timeout_s:
             # the vehicle flew on a held command that long: whatever stalled, stop
             self._trip(f"state stale: no command sent for {gap * 1e3:.0f} ms "
@@ -373,9 +373,11 @@ class OffboardApp:
         k = int(round((tu - self._t0_us) / self.Ts_us))
         t = k * self.Ts
         fc = self.fc
-        if self.stage == "flight" and (k >= self.n_flight or self._abort):
+        flying = self.stage == "flight"
+        if flying and (k >= self.n_flight or self._abort):
             self._begin_exit(k, x)
-        if self.stage == "flight":
+            flying = False
+        if flying:
             out = fc.tick(t, x)
             phase, ref = fc.phase, fc.ref
         else:
@@ -408,7 +410,7 @@ class OffboardApp:
         rec = self.rec
         rec.append(t, phase, x, ref, out, truth)
         self._n_commanded = rec.n
-        if self.stage == "flight":
+        if self.stage == "flight":          # (not if this period tripped)
             self._flight_wall1 = time.perf_counter()
         i = rec.n - 1
         for s in self.sinks:
