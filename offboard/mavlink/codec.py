@@ -17,8 +17,6 @@ MAV_CMD_DO_SET_MODE): main mode in bits 16-23, sub mode in bits 24-31.
 from __future__ import annotations
 
 import math
-import struct
-import sys
 from dataclasses import dataclass
 
 import numpy as np
@@ -162,43 +160,15 @@ def _checked_kernel(f, out, tol, body_twist):
     return True
 
 
-@njit
-def _checked_frame_kernel(frame, out, tol, body_twist):
-    """_checked_kernel on the 13 state floats of a whole ODOMETRY frame
-    (uint8: the 10-byte MAVLink 2 header, time_usec, then x y z, q, vx vy vz,
-    rates as little-endian float32 at bytes 18-69), widened to float64 first
-    -- the very numbers a decode of the same bytes gives."""
-    f32 = frame[18:70].view(np.float32)
-    f = np.empty(13)
-    for i in range(13):
-        f[i] = f32[i]
-    return _checked_kernel(f, out, tol, body_twist)
-
-
-_FRAME_HEAD = 10 + 8 + 13 * 4           # header, time_usec, the state's 13 float32
-_LITTLE_ENDIAN = sys.byteorder == "little"
-
-
 def checked_state_from_odometry(msg, out) -> bool:
     """The control loop's decode: fill ``out`` (a MEASURED record, 0-d array) from a pymavlink ODOMETRY and
     return True, or return False (``out`` untouched) for NaN/inf fields or
     a non-unit quaternion -- the verdict of ``geometry.quat_is_valid`` with
-    its tolerance, in one compiled pass.
-
-    A message the link endpoint decoded from one unsigned frame carries that
-    frame (``_msgbuf``, immutable bytes): the floats are read from its bytes
-    in the same pass (the same numbers as the fields, tested); any other
-    message (built here, or pymavlink's, whose buffer is a bytearray) from
-    its fields."""
-    frame = getattr(msg, "_msgbuf", None)
-    body_twist = msg.child_frame_id != _MAV_FRAME_LOCAL_NED
-    if (_LITTLE_ENDIAN and isinstance(frame, bytes) and len(frame) >= _FRAME_HEAD + 2 and frame[0] == 253
-            and frame[1] >= _FRAME_HEAD - 10):
-        return _checked_frame_kernel(np.frombuffer(frame, np.uint8), out, _QUAT_TOL, body_twist)
+    its tolerance, in one compiled pass."""
     q = msg.q
     f = np.array((msg.x, msg.y, msg.z, q[0], q[1], q[2], q[3], msg.vx, msg.vy, msg.vz,
                   msg.rollspeed, msg.pitchspeed, msg.yawspeed))
-    return _checked_kernel(f, out, _QUAT_TOL, body_twist)
+    return _checked_kernel(f, out, _QUAT_TOL, msg.child_frame_id != _MAV_FRAME_LOCAL_NED)
 
 
 def state_from_odometry(msg, out=None):
@@ -229,6 +199,3 @@ def warm_kernels() -> None:
     out = new_record(MEASURED)
     _checked_kernel(f, out, _QUAT_TOL, True)
     _checked_kernel(f, out, _QUAT_TOL, False)
-    frame = np.frombuffer(bytes(10) + struct.pack("<Q13f", 0, *f) + bytes(2), np.uint8)     # as a datagram reads
-    _checked_frame_kernel(frame, out, _QUAT_TOL, True)
-    _checked_frame_kernel(frame, out, _QUAT_TOL, False)
