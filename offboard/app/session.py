@@ -318,7 +318,9 @@ class OffboardApp:
         st = self.stats
         st["received"] += 1
         if last >= 0 and self._t0_us is not None and self.commanding:
-            st["lost"] += max(0, int(round((tu - last) / self.Ts_us)) - 1)
+            periods = int(round((tu - last) / self.Ts_us))     # since the last state: 1 unless states were lost
+            if periods > 1:
+                st["lost"] += periods - 1
         x = self._x_new
         assign_record(x, x_in)
         self._last_tu = tu
@@ -402,9 +404,11 @@ class OffboardApp:
         k = int(round((tu - self._t0_us) / self.Ts_us))
         t = k * self.Ts
         fc = self.fc
-        if self.stage == "flight" and (k >= self.n_flight or self._abort):
+        flying = self.stage == "flight"
+        if flying and (k >= self.n_flight or self._abort):
             self._begin_exit(k, x)
-        if self.stage == "flight":
+            flying = False
+        if flying:
             out = fc.tick(t, x)
             phase, ref = fc.phase, fc.ref
         else:
@@ -440,7 +444,7 @@ class OffboardApp:
         rec = self.rec
         rec.append(t, phase, x, ref, out, truth)
         self._n_commanded = rec.n
-        if self.stage == "flight":
+        if self.stage == "flight":          # (not if this period tripped)
             self._flight_wall1 = time.perf_counter()
         i = rec.n - 1
         for s in self.sinks:
