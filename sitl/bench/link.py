@@ -3,7 +3,8 @@
 - ``lockstep_rtf``: the full paper-sim flown in lockstep over UDP on
   loopback (``hexa sim --transport udp``), real-time factor of the flight
   (t = 0 to the end: setup apart), wall time per period (both stacks, both
-  sockets, the event loop), and which event loop ran it.
+  sockets, the event loop), and which event loop ran it: the median of 3
+  flights after a warm-up flight.
 - ``realtime_250hz``: the plant as a separate process in real time (like a
   Pixhawk on the other end of the link), the app at 250 Hz; state-in ->
   command-out latency in the app (from the ODOMETRY leaving the socket to
@@ -39,14 +40,22 @@ from offboard.mission import load_scenario
 from sitl.linked import run_sim
 
 
-def lockstep_rtf(duration_s: float | None = None) -> dict:
+def lockstep_rtf(duration_s: float | None = None, runs: int = 3) -> dict:
+    """The median of ``runs`` flights after one warm-up flight (the first
+    flight of a process also pays first-call costs outside the compiled
+    kernels; the cold start is ``whole_process``'s): each flight's figures
+    in ``*_runs``, the median flight's as the figure."""
     cfg = load_config()
     sc = load_scenario("paper-sim", [f"scenario.duration_s={duration_s}"] if duration_s else [])
-    s = run_sim(cfg, sc, "udp").summary
+    run_sim(cfg, load_scenario("paper-sim", ["scenario.duration_s=2"]), "udp")
+    flights = [run_sim(cfg, sc, "udp").summary for _ in range(max(1, runs))]
+    s = sorted(flights, key=lambda f: f["real_time_factor"])[len(flights) // 2]
     n = int(round(s["sim_time_s"] * s["control_rate_hz"]))
     return {"sim_time_s": s["sim_time_s"], "wall_time_s": s["wall_time_s"], "real_time_factor": s["real_time_factor"],
             "wall_us_per_period": s["wall_time_s"] / n * 1e6 if n else None, "setup_wall_s": s["setup_wall_s"],
-            "event_loop": eventloop.loop_name(), "app_latency_median_us": s["link"]["latency_us"]["median"]}
+            "event_loop": eventloop.loop_name(), "app_latency_median_us": s["link"]["latency_us"]["median"],
+            "real_time_factor_runs": [round(f["real_time_factor"], 1) for f in flights],
+            "setup_wall_s_runs": [round(f["setup_wall_s"], 3) for f in flights]}
 
 
 def whole_process(runs: int = 5) -> dict:

@@ -55,11 +55,15 @@ def realtime(rate_hz: float = 250.0, duration_s: float = 10.0) -> dict:
     return realtime_figures(res, app, out, rate_hz, duration_s)
 
 
-def lockstep(transport: str) -> dict:
+def lockstep(transport: str, runs: int = 3) -> dict:
+    """The median of ``runs`` flights after a warm-up flight (as the link group's)."""
     cfg = load_config()
-    s = run_sim(cfg, load_scenario("paper-sim"), transport).summary
+    run_sim(cfg, load_scenario("paper-sim", ["scenario.duration_s=2"]), transport)
+    flights = [run_sim(cfg, load_scenario("paper-sim"), transport).summary for _ in range(max(1, runs))]
+    s = sorted(flights, key=lambda f: f["real_time_factor"])[len(flights) // 2]
     return {"sim_time_s": s["sim_time_s"], "wall_time_s": s["wall_time_s"], "real_time_factor": s["real_time_factor"],
-            "app_latency_median_us": s["link"]["latency_us"]["median"]}
+            "app_latency_median_us": s["link"]["latency_us"]["median"],
+            "real_time_factor_runs": [round(f["real_time_factor"], 1) for f in flights]}
 
 
 def run() -> dict:
