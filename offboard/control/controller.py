@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import math
 
-import math
-
 import numpy as np
 
 from .._jit import njit
@@ -145,6 +143,34 @@ def _scale_id_accumulate(cs, M, W_hat, Wl, vb, a_z):
 
 
 @njit
+def _scale_id_store(cs, th, R, lim_t):
+    """What an identification's solution th (c, e, rho, b, ...) leaves for
+    the flight: rotor j's scale 1 - e_j (bounded), the sag rho, and the
+    learnt model error W_l = -c (torque bounded, force to NED)."""
+    for j in range(6):
+        cs.id_scale0[j] = min(1.0 + SCALE_MAX, max(1.0 - SCALE_MAX, 1.0 - th[6 + j]))
+    cs.id_sag_1_s = min(SAG_MAX_1_S, max(0.0, th[12]))
+    fI = mv(R, th[3:6])
+    for i in range(3):
+        cs.learnt_torque_Nm[i] = min(lim_t, max(-lim_t, -th[i]))
+        cs.learnt_force_N[i] = -fI[i]
+    cs.id_done = 1.0
+
+
+@njit
+def _yaw_excited(cs, yaw_min):
+    """Did the free phases turn the vehicle enough to read the common level
+    from the yaw (RMS variation of the rotors' filtered yaw torque above
+    yaw_min, N m)?  Without it the joint fit's common level would rest on
+    its ridge alone, so the median prior stays."""
+    ny = cs.id_yaw_n
+    if ny <= 1.0:
+        return False
+    vxx = cs.id_yaw_sxx - cs.id_yaw_sx * cs.id_yaw_sx / ny
+    return vxx > yaw_min * yaw_min * ny
+
+
+@njit
 def _scale_id_solve(cs, M, R, ridge, common_ridge, lim_t, sag, median_prior, drag, yaw_common, yaw_min):
     """Ridge least squares for (c, e, rho, b) over the free phases, then: rotor
     j's scale s_j (1 - rho t) from here on (the allocation then delivers the
@@ -217,14 +243,13 @@ def _scale_id_solve(cs, M, R, ridge, common_ridge, lim_t, sag, median_prior, dra
     # the common level read from the yaw torques, when the flight turned the
     # vehicle enough to read it
     eps = np.nan
-    ny = cs.id_yaw_n
-    if yaw_common and ny > 1.0:
+    if yaw_common and _yaw_excited(cs, yaw_min):
+        ny = cs.id_yaw_n
         vxx = cs.id_yaw_sxx - cs.id_yaw_sx * cs.id_yaw_sx / ny
         vxy = cs.id_yaw_sxy - cs.id_yaw_sx * cs.id_yaw_sy / ny
-        if vxx > yaw_min * yaw_min * ny:
-            # read at the excitation's time, when the battery had sagged by
-            # rho t: the scales' error at t = 0 is that much less
-            eps = vxy / vxx - th[12] * cs.id_yaw_stxx / cs.id_yaw_sxx
+        # read at the excitation's time, when the battery had sagged by
+        # rho t: the scales' error at t = 0 is that much less
+        eps = vxy / vxx - th[12] * cs.id_yaw_stxx / cs.id_yaw_sxx
     cs.id_common_yaw = eps
     # the scales' common level d the data cannot give: read from the yaw
     # torques, or the median rotor put on its curve; moved into the constant
@@ -245,14 +270,16 @@ def _scale_id_solve(cs, M, R, ridge, common_ridge, lim_t, sag, median_prior, dra
             for j in range(6):
                 acc += M[i, j] * cs.id_sl[j] / n
             th[i] += d * acc
-    for j in range(6):
-        cs.id_scale0[j] = min(1.0 + SCALE_MAX, max(1.0 - SCALE_MAX, 1.0 - th[6 + j]))
-    cs.id_sag_1_s = min(SAG_MAX_1_S, max(0.0, th[12]))
-    fI = mv(R, th[3:6])
-    for i in range(3):
-        cs.learnt_torque_Nm[i] = min(lim_t, max(-lim_t, -th[i]))
-        cs.learnt_force_N[i] = -fI[i]
-    cs.id_done = 1.0
+    _scale_id_store(cs, th, R, lim_t)
+
+
+@njit
+def _tilted(Rc, tilt):
+    """The command rotation Rc tilted by (roll, pitch) ``tilt`` (rad) about its own axes."""
+    tw = np.zeros(3)
+    tw[0] = tilt[0]
+    tw[1] = tilt[1]
+    return mm(Rc, so3_exp(tw))
 
 
 @njit
@@ -415,31 +442,11 @@ def _scale_id_joint_solve(cs, M, R, ridge, common_ridge, lim_t, sag, drag):
     th[2] -= cz
     for k in range(3):
         th[3 + k] += mu * Fb[k]
-    for j in range(6):
-        cs.id_scale0[j] = min(1.0 + SCALE_MAX, max(1.0 - SCALE_MAX, 1.0 - th[6 + j]))
-    cs.id_sag_1_s = min(SAG_MAX_1_S, max(0.0, th[12]))
     cs.idj_mass = mu
     for k in range(3):
         cs.idj_com_m[k] = com[k]
-    fI = mv(R, th[3:6])
-    for i in range(3):
-        cs.learnt_torque_Nm[i] = min(lim_t, max(-lim_t, -th[i]))
-        cs.learnt_force_N[i] = -fI[i]
     cs.idj_used = 1.0
-    cs.id_done = 1.0
-
-
-@njit
-def _yaw_excited(cs, yaw_min):
-    """Did the free phases turn the vehicle enough to read the common level
-    from the yaw (RMS variation of the rotors' filtered yaw torque above
-    yaw_min, N m)?  Without it the joint fit's common level would rest on
-    its ridge alone, so the median prior stays."""
-    ny = cs.id_yaw_n
-    if ny <= 1.0:
-        return False
-    vxx = cs.id_yaw_sxx - cs.id_yaw_sx * cs.id_yaw_sx / ny
-    return vxx > yaw_min * yaw_min * ny
+    _scale_id_store(cs, th, R, lim_t)
 
 
 @njit
@@ -821,10 +828,7 @@ def controller_step(cs, meas, ref, sp, model, out):
     if cs.sat_tilt[0] != 0.0 or cs.sat_tilt[1] != 0.0:
         # force before attitude: the tilt the saturated tracking asked for
         # (below), about C's own axes and origin (the tool tip: a point contact)
-        tw = np.zeros(3)
-        tw[0] = cs.sat_tilt[0]
-        tw[1] = cs.sat_tilt[1]
-        RC_des = mm(RC_des, so3_exp(tw))
+        RC_des = _tilted(RC_des, cs.sat_tilt)
     if cs.command_set < 0.5:
         cs.command_position[:] = pC_des
         cs.command_rotation[:, :] = RC_des
@@ -853,10 +857,7 @@ def controller_step(cs, meas, ref, sp, model, out):
                     # saturation tilt never holds the mission's own moves
                     cs.sat_tilt[0] = cs.sat_tilt_accepted[0]
                     cs.sat_tilt[1] = cs.sat_tilt_accepted[1]
-                    tw = np.zeros(3)
-                    tw[0] = cs.sat_tilt[0]
-                    tw[1] = cs.sat_tilt[1]
-                    RC_des = mm(ref.command_rotation, so3_exp(tw))
+                    RC_des = _tilted(ref.command_rotation, cs.sat_tilt)
                     h_new = spring_energy(_rtr(RC_des, R), mtv(RC_des, pE - pC_des), Kt, Go)
                     h_ref = h_new - h_old
                 if h_ref > 0.0 and E - h_ref < E_min + sp.E_hysteresis_J:
