@@ -16,9 +16,9 @@ import logging
 import signal
 import sys
 
+from offboard.app import eventloop
 from offboard.config import ConfigError
 from offboard.mavlink.links import LinkError, UdpTransport, load_signing_key, open_serial, parse_url
-from offboard.app import eventloop
 from offboard.mission import load_flight
 
 from .autopilot import Autopilot

@@ -66,12 +66,8 @@ def contact_statics(cfg, sc) -> dict:
         F = peak_force_N(ph)
         R = euler_to_rot(*np.radians(ph.command_rpy_deg))
         d = np.asarray(ph.direction, float)
-        d_b = R.T @ (d / np.linalg.norm(d))
-        f_g = R.T @ np.array([0.0, 0.0, v.mass_kg * v.gravity_m_s2])
-        f_c = -F * d_b                                   # the wall on the vehicle, at the tool tip
-        f_d = R.T @ f_drag_ned
-        tau = np.cross(com, f_g) + np.cross(r_tip, f_c)
-        lam = np.linalg.solve(M, -np.r_[tau, f_g + f_c + f_d])
+        weight = v.mass_kg * v.gravity_m_s2
+        lam = tilted_thrusts(M, R, weight, F, d, com, r_tip, f_drag_ned, 0.0, 0.0)[0]    # as commanded
         below = lam_lo - lam
         above = lam - lam_hi
         viol = np.maximum(below, above)
@@ -82,8 +78,7 @@ def contact_statics(cfg, sc) -> dict:
         if row["feasible"]:
             row.update(tilt_deg=0.0, tilt_roll_pitch_deg=[0.0, 0.0], tilt_thrust_N=row["thrust_N"])
         else:
-            row.update(smallest_feasible_tilt(M, R, v.mass_kg * v.gravity_m_s2, F, d, com, r_tip, f_drag_ned,
-                                              lam_lo, lam_hi))
+            row.update(smallest_feasible_tilt(M, R, weight, F, d, com, r_tip, f_drag_ned, lam_lo, lam_hi))
         if worst is None or (worst["feasible"] and not row["feasible"]) or \
                 (worst["feasible"] == row["feasible"] and viol[j] > worst["_viol"]):
             worst = dict(row, _viol=float(viol[j]))
