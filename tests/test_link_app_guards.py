@@ -92,12 +92,16 @@ class StallAt:
 def test_states_queued_behind_a_stall_are_never_commanded_and_the_flight_goes_on():
     cfg = load_config()
     # the wall-clock limit well above this shared VM's own stalls: only the age gate is under test
-    res, app, _ = fly_against_a_plant_process(sets=["scenario.duration_s=3.0"], sinks=[StallAt(1.5, 0.12)],
-                                              state_timeout_s=1.0)
+    res, app, plant_out = fly_against_a_plant_process(sets=["scenario.duration_s=3.0"], sinks=[StallAt(1.5, 0.12)],
+                                                      state_timeout_s=1.0)
     assert res.status == "completed", res.message
     st = app.stats
     assert st["late"] >= 5                                     # ~30 states queued up during 120 ms
     assert st["max_state_age_ms"] <= cfg.link.max_state_age_s * 1e3
+    # newer states were queued behind every late one: none is answered later
+    # (the plant would see a command for an older state after a newer one)
+    assert "out of order" not in plant_out, plant_out[-600:]
+    assert st["late_answered"] == 0
 
 
 def test_a_stall_longer_than_the_stall_timeout_stops_the_commands():

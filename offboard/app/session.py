@@ -362,9 +362,13 @@ class OffboardApp:
             st["late"] += 1
             self.link.warn("late state", "state at %d us reached us %.1f ms ago (limit %.1f ms): not commanded",
                            tu, age_ns / 1e6, self.max_state_age_ns / 1e6)
-            asyncio.get_running_loop().call_later(0.5 * self.Ts, self._command_held, tu)
+            self._hold_late(tu)
             return
         self._command_state(tu, x, t_in, stamp)
+
+    def _hold_late(self, tu: int) -> None:
+        """A late state, not answered now: look again half a period on."""
+        asyncio.get_running_loop().call_later(0.5 * self.Ts, self._command_held, tu)
 
     def _command_held(self, tu: int) -> None:
         """Half a period after a late state was skipped: if no newer state
@@ -426,7 +430,7 @@ class OffboardApp:
             st["late"] += 1              # the step itself was held up: this command is stale too
             self._unsent_tu = tu         # ... unless its state stays the newest (_command_held)
             self._unsent_cmd[:] = command
-            asyncio.get_running_loop().call_later(0.5 * self.Ts, self._command_held, tu)
+            self._hold_late(tu)
         else:
             a_ms = age_ns / 1e6 if stamp else float("nan")
             self.link.send_rotors(tu, command)
