@@ -155,12 +155,14 @@ def test_bad_input_at_both_ends_is_counted_and_the_flight_goes_on_unchanged(capl
     a = res.counters
     assert a["rx_garbage_bytes"] > 0 and a["rx_bad_crc"] >= 2
     assert a["rx_duplicate"] >= 2 and a["rx_out_of_order"] >= 2
-    assert a["rx_invalid"] >= 3 * 2                  # NaN, inf, non-unit quaternion
+    ia, ip = at_app.done, at_plant.done
+    # every refused state counted once, and nothing else: NaN, inf, non-unit quaternion
+    assert a["rx_invalid"] == 2 * ia["nan_state"] + ia["non_unit_quaternion"]
     assert a["rx_wrong_target"] >= 2 * 2             # ODOMETRY from system 7, ACK for component 55
     p = ap.endpoints[0].counters.as_dict()
     assert p["rx_garbage_bytes"] > 0 and p["rx_bad_crc"] >= 2
     assert p["rx_duplicate"] >= 2 and p["rx_out_of_order"] >= 2
-    assert p["rx_invalid"] >= 3 * 2                  # NaN, -inf, 1.5
+    assert p["rx_invalid"] == 2 * ip["nan_command"] + ip["out_of_range_command"]     # NaN, -inf, 1.5
     assert p["rx_wrong_target"] >= 3 * 2             # system 9, component 77, a disarm for system 9
     # the stray disarm did nothing, a duplicate never stepped the physics twice: the same flight
     assert_same_flight(run_inproc(cfg, sc).summary,

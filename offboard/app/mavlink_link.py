@@ -21,6 +21,7 @@ from offboard.geometry import quat_is_valid
 from offboard.control.records import MEASURED, new as new_record
 from offboard.mavlink.codec import (CAP_SET_ACTUATOR_TARGET, PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD,
                                     checked_state_from_odometry, px4_mode_name, px4_version_of, warm_kernels)
+from offboard.mavlink import frames
 from offboard.mavlink.links import MavlinkEndpoint
 
 from .link import CMD_ARM, CMD_DISARM, CMD_LAND, CMD_OFFBOARD, CMD_STATE_RATE, LANDED_IN_AIR, LANDED_ON_GROUND, \
@@ -52,7 +53,6 @@ class MavlinkAutopilotLink(AutopilotLink):
         self.custom_mode = 0
         self._x = new_record(MEASURED)     # the decoded fused state
         self._act = mav.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [0.0] * 8)
-        self._cmd_buf = [0.0] * 8
         self._pending: dict[int, str] = {}     # MAVLink command id -> session command awaiting its ACK
         self.autopilot_type = None
         self._chunks: dict[int, list] = {}
@@ -107,13 +107,17 @@ class MavlinkAutopilotLink(AutopilotLink):
         self.ep.tap = fn
 
     def attach(self, loop) -> None:
-        warm_kernels()                         # the decode kernel, before the first state arrives
+        warm_kernels()                         # the decode kernels, before the first state arrives
+        frames.warm_kernels()
         self.ep.on_message = self._on_message
         self.ep.reuse_messages = True          # _on_message keeps no per-period message past its call
+        # the per-period state as a whole frame, decoded in one compiled call
+        self.ep.frame_handlers[mav.MAVLINK_MSG_ID_ODOMETRY] = self._on_odometry_frame
         self.ep.attach(loop)
 
     def detach(self) -> None:
         self.ep.on_message = None
+        self.ep.frame_handlers.pop(mav.MAVLINK_MSG_ID_ODOMETRY, None)
 
     def close(self) -> None:
         self.ep.close()
@@ -123,11 +127,8 @@ class MavlinkAutopilotLink(AutopilotLink):
 
     # -- outgoing ----------------------------------------------------------
     def send_rotors(self, time_usec: int, cmd: np.ndarray) -> None:
-        act, buf = self._act, self._cmd_buf
-        buf[0:6] = cmd.tolist()
-        act.time_usec = time_usec
-        act.controls = buf
-        self.ep.send(act)
+        a = self._act
+        self.ep.send_frame(frames.pack_actuator, time_usec, cmd, 0, a.target_system, a.target_component)
 
     def request_timesync(self) -> None:
         ts1 = time.perf_counter_ns()
@@ -241,6 +242,24 @@ class MavlinkAutopilotLink(AutopilotLink):
         cmd = self._pending.get(m.command)
         if cmd is not None:
             self._got_ack(cmd, m.result)
+
+    def _on_odometry_frame(self, frame) -> None:
+        """ODOMETRY as a whole verified frame (the endpoint's fast path): as
+        ``_on_odometry``, in one compiled decode."""
+        tg = self.target
+        if tg is None or frame[5] != tg[0] or frame[6] != tg[1]:      # _from_target, every period
+            if tg is not None:
+                self.counters.rx_wrong_target += 1
+            return
+        x = self._x
+        status, tu = frames.odometry_state(frame, x, self.ep.frame_work)
+        if status != frames.OK:
+            self.counters.rx_invalid += 1
+            why = "a non-unit quaternion" if status == frames.BAD_QUATERNION else "NaN/inf fields"
+            self.ep.warn("invalid state", "ODOMETRY at %d us with %s dropped", tu, why)
+            return
+        if self.on_state is not None:
+            self.on_state(tu, x, self.ep.rx_time_ns)
 
     def _on_odometry(self, m) -> None:
         t_in = self.ep.rx_time_ns

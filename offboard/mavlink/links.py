@@ -34,6 +34,8 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from . import frames
+
 log = logging.getLogger("hexa.link")
 
 # 2015-01-01T00:00:00Z, the MAVLink signing epoch
@@ -433,8 +435,10 @@ def load_signing_key(path: str | os.PathLike) -> bytes:
 # pymavlink's generic decode costs ~20 us for an ODOMETRY (field order and
 # array handling in Python); the control loop decodes one state and one
 # command per period, so these two get a direct struct path that builds
-# the very same pymavlink message objects.  Anything unusual (signed, more
-# than one packet, a bad CRC) falls back to pymavlink, which counts it.
+# the very same pymavlink message objects (a user that registers a frame
+# handler gets the verified frame itself, for the compiled decoders of
+# ``frames``).  Anything unusual (signed, more than one packet, a bad CRC)
+# falls back to pymavlink, which counts it.
 
 _HDR = struct.Struct("<BBBBBBBHB")
 _ODOM = mavlink2.MAVLink_odometry_message
@@ -537,6 +541,9 @@ def _pack_actuator(buf, m) -> int:
 _FAST_DECODE = {mavlink2.MAVLINK_MSG_ID_ODOMETRY: (_decode_odometry, _ODOM.crc_extra),
                 mavlink2.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: (_decode_actuator, _ACT.crc_extra),
                 mavlink2.MAVLINK_MSG_ID_TIMESYNC: (_decode_timesync, _TSYNC.crc_extra)}
+_FAST_NAME = {mavlink2.MAVLINK_MSG_ID_ODOMETRY: "ODOMETRY",
+              mavlink2.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET: "SET_ACTUATOR_CONTROL_TARGET",
+              mavlink2.MAVLINK_MSG_ID_TIMESYNC: "TIMESYNC"}
 # type -> packs its payload into a frame buffer at 10 and returns the full payload length
 _FAST_ENCODE = {_ODOM: _pack_odometry, _ACT: _pack_actuator, _TSYNC: _pack_timesync}
 
@@ -635,6 +642,12 @@ class MavlinkEndpoint:
         self._reused: dict[int, object] = {}
         self._tx = bytearray(10 + 255 + 2)       # the fast encoder's frame: header, payload, CRC
         self._tx_view = memoryview(self._tx)
+        # the control loop's frames, compiled (``frames``): msgid -> handler(frame)
+        # for a user that takes a whole verified frame instead of a message object
+        self.frame_handlers: dict[int, Callable[[bytes], None]] = {}
+        self._txf = frames.frame_buffer()
+        self._txf_view = memoryview(self._txf)
+        self.frame_work = frames.scratch()      # the kernels' aligned work buffer (this endpoint's thread only)
 
     def _on_foreign(self, addr, nbytes: int) -> None:
         self.counters.rx_foreign += 1
@@ -666,6 +679,11 @@ class MavlinkEndpoint:
             buf = bytes(view[:12 + n])
         else:
             buf = msg.pack(mav)
+        return self._transmit(buf)
+
+    def _transmit(self, buf: bytes) -> bool:
+        """One packed frame out: the sequence number on, tapped, counted."""
+        mav = self.mav
         mav.seq = (mav.seq + 1) & 0xFF
         ok = self.transport.write(buf)
         if self.tap is not None:
@@ -678,40 +696,85 @@ class MavlinkEndpoint:
             c.tx_dropped += 1
         return ok
 
+    def send_frame(self, pack, *args) -> bool:
+        """Send the frame a compiled packer of :mod:`frames` writes:
+        ``pack(buf, work, seq, sysid, compid, *args)`` -> its length (an
+        unsigned MAVLink 2 frame).  An endpoint that signs sends the same
+        message signed (decoded and packed again: the slow path)."""
+        mav = self.mav
+        n = pack(self._txf, self.frame_work, mav.seq, mav.srcSystem, mav.srcComponent, *args)
+        if self.signing:
+            frame = bytes(self._txf_view[:n])
+            return self.send(_FAST_DECODE[frame[7] | (frame[8] << 8) | (frame[9] << 16)][0](frame))
+        return self._transmit(bytes(self._txf_view[:n]))
+
     def send_raw(self, data: bytes) -> bool:
         """Bytes as they are (tests inject bad input with this)."""
         return self.transport.write(data)
 
     # -- receiving -------------------------------------------------------
-    def feed(self, data: bytes) -> list:
-        """Parse bytes; return the accepted messages, count the rest."""
-        c = self.counters
-        c.rx_bytes += len(data)
+    def _whole_frame_id(self, data) -> int:
+        """The message id when ``data`` is exactly one whole unsigned MAVLink 2
+        frame of a fast-path type with a good CRC (on an endpoint that does not
+        sign), else -1: anything else goes to pymavlink, which counts it."""
         nb = len(data)
-        # (a datagram endpoint's parser is empty between datagrams: see below)
+        # (a datagram endpoint's parser is empty between datagrams: see feed)
         if nb >= 12 and data[0] == 253 and not self.signing and nb == data[1] + 12 and data[2] == 0 \
                 and (self._datagrams or self.mav.buf_len() == 0):
             mid = data[7] | (data[8] << 8) | (data[9] << 16)
             fast = _FAST_DECODE.get(mid)
             if fast is not None and data[-2] | (data[-1] << 8) == _crc(memoryview(data)[1:-2], fast[1]):
-                if self.reuse_messages:
-                    m = self._reused.get(mid)
-                    if m is None:
-                        m = self._reused[mid] = fast[0](data)
-                    else:
-                        fast[0](data, m)
-                    h = m._header
-                    h.compat_flags, h.mlen, h.seq, h.srcSystem, h.srcComponent = data[3], data[1], data[4], data[5], data[6]
+                return mid
+        return -1
+
+    def _take_frame(self, data) -> bool:
+        """Hand ``data`` to its frame handler when it is a whole verified
+        frame of a type that has one (counted and tapped as a message)."""
+        hs = self.frame_handlers
+        if not hs or len(data) < 12:
+            return False
+        mid = data[7] | (data[8] << 8) | (data[9] << 16)
+        h = hs.get(mid)
+        if h is None or self._whole_frame_id(data) != mid:
+            return False
+        c = self.counters
+        c.rx_bytes += len(data)
+        c.rx_packets += 1
+        c.by_type[_FAST_NAME[mid]] += 1
+        if self.tap is not None:
+            self._tap(data)
+        try:
+            h(data)
+        except Exception as e:  # noqa: BLE001 - a handler bug must not kill the link
+            c.handler_errors += 1
+            self.bad("handler error", "%s: %s handling a %s frame", self.name, repr(e), _FAST_NAME[mid])
+        return True
+
+    def feed(self, data: bytes) -> list:
+        """Parse bytes; return the accepted messages, count the rest."""
+        c = self.counters
+        c.rx_bytes += len(data)
+        mid = self._whole_frame_id(data)
+        if mid >= 0:
+            fast = _FAST_DECODE[mid]
+            if self.reuse_messages:
+                m = self._reused.get(mid)
+                if m is None:
+                    m = self._reused[mid] = fast[0](data)
                 else:
-                    m = fast[0](data)
-                    m._header = mavlink2.MAVLink_header(m.id, 0, data[3], data[1], data[4], data[5], data[6])
-                m._msgbuf = data
-                m._signed = False
-                c.rx_packets += 1
-                c.by_type[m._type] += 1
-                if self.tap is not None:
-                    self._tap(data)
-                return [m]
+                    fast[0](data, m)
+                h = m._header
+                h.compat_flags, h.mlen, h.seq, h.srcSystem, h.srcComponent = data[3], data[1], data[4], data[5], data[6]
+            else:
+                m = fast[0](data)
+                m._header = mavlink2.MAVLink_header(m.id, 0, data[3], data[1], data[4], data[5], data[6])
+            m._msgbuf = data
+            m._signed = False
+            c.rx_packets += 1
+            c.by_type[m._type] += 1
+            if self.tap is not None:
+                self._tap(data)
+            return [m]
         msgs = self.mav.parse_buffer(data)
         if self._datagrams and self.mav.buf_len():
             self._reset_parser()
@@ -790,13 +853,16 @@ class MavlinkEndpoint:
         items = tr.read(limit)
         now_ns = 0
         for data in items:
-            msgs = self.feed(data)
-            if msgs:
-                tr.verified(data)
             stamp = getattr(data, "stamp_ns", 0)
             if not stamp:                     # no kernel stamp: the read's time stands for it
                 stamp = now_ns = now_ns or time.time_ns()
             self.rx_stamp_ns = stamp
+            if self._take_frame(data):
+                tr.verified(data)
+                continue
+            msgs = self.feed(data)
+            if msgs:
+                tr.verified(data)
             for m in msgs:
                 if cb is not None:
                     try:

@@ -27,6 +27,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from offboard.geometry import quat_is_valid, quat_to_rot, rot_to_euler
+from offboard.mavlink import frames
 from offboard.mavlink.codec import all_finite, px4_mode_of
 from offboard.mavlink.links import MavlinkEndpoint, Transport
 
@@ -85,6 +86,7 @@ class _LinkState:
     interval_us: dict = field(default_factory=dict)    # msgid -> µs (absent: off)
     next_due: dict = field(default_factory=dict)       # msgid -> wall clock µs
     odom_every_step: bool = True                       # ODOMETRY at the control rate
+    frames: bool = False                               # a MavlinkEndpoint: the compiled per-period frames
 
 
 class MavlinkServer:
@@ -95,6 +97,11 @@ class MavlinkServer:
         self.signing_key = signing_key
         self.links: list[_LinkState] = []
         self.odom = streams.odometry_template()
+        o = self.odom
+        # what the compiled ODOMETRY frame carries besides the state: the template's
+        self._odom_tail = (np.array(list(o.pose_covariance) + list(o.velocity_covariance), float), o.frame_id,
+                           o.child_frame_id, o.reset_counter, o.estimator_type, o.quality)
+        self._ctl = np.zeros(6)      # the rotor commands of the last command frame
         self._next_due_wall = 0
         self._loop = None
         self._gcs_task = None
@@ -119,6 +126,10 @@ class MavlinkServer:
         ep.on_message = lambda m, ls=ls: self._on_message(ls, m)
         if isinstance(ep, MavlinkEndpoint):
             ep.reuse_messages = True     # _on_message keeps no per-period message past its call
+            # the per-period command as a whole frame, decoded in one compiled call
+            ep.frame_handlers[mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET] = \
+                lambda f, ls=ls: self._on_actuator_frame(ls, f)
+            ls.frames = True
         for msgid, hz in streams.DEFAULT_STREAMS[kind].items():
             ls.interval_us[msgid] = self.ap.Ts * 1e6 if hz is None else 1e6 / hz
         ls.interval_us[mav.MAVLINK_MSG_ID_HEARTBEAT] = 1e6
@@ -190,13 +201,19 @@ class MavlinkServer:
 
     def state_published(self) -> None:
         """A new state: ODOMETRY at the control rate goes now, then whatever is due."""
-        odom = None
+        tu = odom = None
         for ls in self.links:
             if ls.odom_every_step:
-                if odom is None:
-                    odom = streams.build(self.ap, mav.MAVLINK_MSG_ID_ODOMETRY)
-                    odom.time_usec = self.ap.last_state_us     # the stamp an answer echoes (frozen: not now)
-                ls.ep.send(odom)
+                if tu is None:
+                    ap = self.ap
+                    ap.odometry_stamp_us()                   # (frozen: a new sample, a new stamp)
+                    tu = ap.last_state_us                    # the stamp an answer echoes (frozen: not now)
+                if ls.frames:                                # a MAVLink endpoint: the compiled frame
+                    ls.ep.send_frame(frames.pack_odometry, tu, ap.odom_fields, *self._odom_tail)
+                else:
+                    if odom is None:
+                        odom = streams.odometry(ap, tu)
+                    ls.ep.send(odom)
         self.service()
 
     def service(self) -> float:
@@ -282,17 +299,10 @@ class MavlinkServer:
                 return
             ctl = m.controls[:6]
             if not all_finite(ctl) or min(ctl) < 0.0 or max(ctl) > 1.0:
-                c.rx_invalid += 1
-                ls.ep.warn("invalid command", "rotor controls %s outside [0, 1] or not finite: ignored",
-                           [round(v, 3) for v in ctl])
+                self._invalid_controls(ls, ctl)
                 return
             # over zenoh only offboard_control_mode keeps the stream alive (PX4)
-            what = ap.actuator_command(ctl, m.time_usec, keeps_offboard_alive=getattr(m, "keeps_offboard_alive", True))
-            if what == "duplicate":
-                c.rx_duplicate += 1
-            elif what == "out of order":
-                c.rx_out_of_order += 1
-                ls.ep.warn("out of order", "command for %d us after a later one: ignored", m.time_usec)
+            self._actuator(ls, ctl, m.time_usec, getattr(m, "keeps_offboard_alive", True))
             return
         x = ap.x
         if kind == SP_POSITION:
@@ -322,6 +332,36 @@ class MavlinkServer:
                 ap.nav.position_setpoint(x[0:3].copy(), None, rot_to_euler(quat_to_rot(x[3:7]))[2])
             kind = SP_POSITION      # flown as a hold at the current position
         ap.setpoint(kind)
+
+    def _on_actuator_frame(self, ls: _LinkState, frame) -> None:
+        """SET_ACTUATOR_CONTROL_TARGET as a whole verified frame (the
+        endpoint's fast path): as the message path, in one compiled decode."""
+        ctl = self._ctl
+        status, tu, group, ts, tc = frames.actuator_controls(frame, ctl, ls.ep.frame_work)
+        if ts != SYSID or tc not in (COMPID, 0):             # _addressed, no broadcast
+            ls.ep.counters.rx_wrong_target += 1
+            ls.ep.warn("wrong target", "%s for %d/%d ignored (we are %d/%d)", "SET_ACTUATOR_CONTROL_TARGET",
+                       ts, tc, SYSID, COMPID)
+            return
+        if group != 0:
+            return
+        if status != frames.OK:
+            self._invalid_controls(ls, ctl.tolist())
+            return
+        self._actuator(ls, ctl, tu, True)
+
+    def _invalid_controls(self, ls: _LinkState, ctl) -> None:
+        ls.ep.counters.rx_invalid += 1
+        ls.ep.warn("invalid command", "rotor controls %s outside [0, 1] or not finite: ignored",
+                   [round(v, 3) for v in ctl])
+
+    def _actuator(self, ls: _LinkState, ctl, time_usec: int, keeps_offboard_alive: bool) -> None:
+        what = self.ap.actuator_command(ctl, time_usec, keeps_offboard_alive=keeps_offboard_alive)
+        if what == "duplicate":
+            ls.ep.counters.rx_duplicate += 1
+        elif what == "out of order":
+            ls.ep.counters.rx_out_of_order += 1
+            ls.ep.warn("out of order", "command for %d us after a later one: ignored", time_usec)
 
     # -- commands --------------------------------------------------------
     def _on_command(self, ls: _LinkState, m) -> None:

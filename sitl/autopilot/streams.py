@@ -94,13 +94,7 @@ def _battery(ap):
 def build(ap, msgid: int):
     """The message ``msgid`` now, or None when this vehicle has none."""
     if msgid == mav.MAVLINK_MSG_ID_ODOMETRY:      # every period: first, and nothing else computed
-        v, o = ap.odom_values, ap.server.odom
-        o.time_usec = ap.odometry_stamp_us()      # the sample's time (PX4: timestamp_sample)
-        o.x, o.y, o.z = v[0], v[1], v[2]
-        o.q = v[3:7]
-        o.vx, o.vy, o.vz = v[7], v[8], v[9]
-        o.rollspeed, o.pitchspeed, o.yawspeed = v[10], v[11], v[12]
-        return o
+        return odometry(ap, ap.odometry_stamp_us())      # the sample's time (PX4: timestamp_sample)
     x, now = ap.x, ap.now_us()
     ms = (now // 1000) & 0xFFFFFFFF
     if msgid == mav.MAVLINK_MSG_ID_HEARTBEAT:
@@ -168,6 +162,18 @@ def build(ap, msgid: int):
                                                  int(HOME_ALT_M * 1000), h[0], h[1], h[2],
                                                  [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, now)
     return None
+
+
+def odometry(ap, time_usec: int):
+    """The ODOMETRY of the state last published, stamped ``time_usec`` (the
+    server's one reused message object)."""
+    v, o = ap.odom_values, ap.server.odom
+    o.time_usec = time_usec
+    o.x, o.y, o.z = v[0], v[1], v[2]
+    o.q = v[3:7]
+    o.vx, o.vy, o.vz = v[7], v[8], v[9]
+    o.rollspeed, o.pitchspeed, o.yawspeed = v[10], v[11], v[12]
+    return o
 
 
 def odometry_template():

@@ -45,6 +45,7 @@ import numpy as np
 
 from offboard._jit import njit
 from offboard.airframe import Airframe, command_to_thrust
+from offboard.mavlink import frames
 from offboard.mavlink.codec import encode_odometry
 from offboard.mission import effective_config
 from sitl.world import TRUTH, TruthProbe, make_plant
@@ -133,7 +134,7 @@ class Autopilot:
         self.k = 0                    # steps since the physics (re)started
         self.steps_total = 0
         self.x = self.sensor.measure(0.0, self.plant.pos, self.plant.vel, self.plant.R, self.plant.omega)
-        self._odom_f = np.empty(13)
+        self.odom_fields = np.empty(13)              # the ODOMETRY floats of the state last published (float32 values)
         self.odom_values = self._odometry_values()    # the 13 ODOMETRY floats of self.x (a list)
         self._lam = np.empty(6)                       # rotor thrust from the offboard command (N)
         self._n_sub = max(1, int(round(self.Ts / self.plant.h)))     # physics steps per period (Plant.advance)
@@ -179,6 +180,8 @@ class Autopilot:
                            np.empty(13), np.empty(13))
         TruthProbe(spare, None, scenario, cfg.vehicle.mass_kg).sample_plant(np.full((), np.nan, TRUTH))
         self.nav.hold_thrust(self.x, self.x[0:3].copy(), np.zeros(3), 0.0)
+        frames.warm_kernels()
+
     # ------------------------------------------------------------------
     # front ends
     def add_link(self, transport, kind: str = "onboard", name: str | None = None):
@@ -254,8 +257,8 @@ class Autopilot:
     def _odometry_values(self) -> list:
         """The ODOMETRY fields of ``self.x`` (pos, q, body velocity, rates;
         float32 values), once per state for every link and stream."""
-        encode_odometry(self.x, self._odom_f)
-        return self._odom_f.tolist()
+        encode_odometry(self.x, self.odom_fields)
+        return self.odom_fields.tolist()
 
     # ------------------------------------------------------------------
     # commander glue
@@ -457,7 +460,7 @@ class Autopilot:
             noise = sn.rng.standard_normal(12) if sn.cfg.enabled else sn._zeros     # as FusedStateSensor.measure
             fresh, thrust = vehicle_period(from_cmd, self._cmd, pl.curve_k, lam, pl.ps, n_sub, h, pl.q, pl.J,
                                            pl.J_inv, pl.M, pl.r_tip, pl.feet, pl.walls, pl.truth,
-                                           sn.state, sn.params, noise, x, self._odom_f)
+                                           sn.state, sn.params, noise, x, self.odom_fields)
             self.charge_used_As += (0.3 + 0.45 * thrust) * self.Ts
             self.k += 1
             self._run_now_us = self._run_start_us + int(round(self.k * self.Ts * 1e6))
@@ -465,7 +468,7 @@ class Autopilot:
             self._last_step_wall = time.monotonic()
             if fresh:
                 self.x = x
-                self.odom_values = self._odom_f.tolist()
+                self.odom_values = self.odom_fields.tolist()
                 self._publish_state()
                 self._supervise()
                 return
