@@ -149,7 +149,7 @@ def test_a_frame_handler_gets_only_whole_frames_with_a_good_crc_and_a_bad_one_is
     rx = _Rx([good, bytes(bad), good + good])
     ep = MavlinkEndpoint(rx, 1, 191)
     taken, messages = [], []
-    ep.frame_handlers[mav.MAVLINK_MSG_ID_ODOMETRY] = taken.append
+    ep.take_frames(mav.MAVLINK_MSG_ID_ODOMETRY, taken.append)
     ep.on_message = messages.append
     ep.serve()
     assert taken == [good]                      # the whole good frame, once

@@ -112,12 +112,12 @@ class MavlinkAutopilotLink(AutopilotLink):
         self.ep.on_message = self._on_message
         self.ep.reuse_messages = True          # _on_message keeps no per-period message past its call
         # the per-period state as a whole frame, decoded in one compiled call
-        self.ep.frame_handlers[mav.MAVLINK_MSG_ID_ODOMETRY] = self._on_odometry_frame
+        self.ep.take_frames(mav.MAVLINK_MSG_ID_ODOMETRY, self._on_odometry_frame)
         self.ep.attach(loop)
 
     def detach(self) -> None:
         self.ep.on_message = None
-        self.ep.frame_handlers.pop(mav.MAVLINK_MSG_ID_ODOMETRY, None)
+        self.ep.take_frames(mav.MAVLINK_MSG_ID_ODOMETRY, None)
 
     def close(self) -> None:
         self.ep.close()

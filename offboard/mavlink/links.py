@@ -243,6 +243,9 @@ class UdpTransport(Transport):
                 if self._on_foreign is not None:
                     self._on_foreign(addr, len(data))
                 continue
+            if peer is not None and not stamped:
+                out.append(data)        # nothing to learn from it, no kernel stamp: the bytes as they came
+                continue
             if self._tentative and peer is None:
                 self.remote = addr
             d = Datagram(data)
@@ -451,6 +454,13 @@ _ACT_SIZE = _ACT.unpacker.size
 
 
 _MCRF4XX = getattr(mavlink2, "mcrf4xx", None)     # fastcrc's, when pymavlink found it
+if _MCRF4XX is None:
+    def _MCRF4XX(buf, crc: int) -> int:
+        """CRC-16/MCRF4XX of buf continued from crc (pymavlink's own, in Python)."""
+        c = mavlink2.x25crc()
+        c.crc = crc
+        c.accumulate(bytes(buf))
+        return c.crc
 
 
 _EXTRA = [bytes((i,)) for i in range(256)]       # a CRC_EXTRA as the one byte the CRC runs on last
@@ -459,11 +469,7 @@ _CRC = struct.Struct("<H")
 
 def _crc(buf, extra: int) -> int:
     """MAVLink's CRC-16/MCRF4XX over buf (any bytes-like) and the message's CRC_EXTRA."""
-    if _MCRF4XX is not None:
-        return _MCRF4XX(_EXTRA[extra], _MCRF4XX(buf, 0xFFFF))    # the CRC runs on: no joined copy
-    c = mavlink2.x25crc(bytes(buf))
-    c.accumulate(_EXTRA[extra])
-    return c.crc
+    return _MCRF4XX(_EXTRA[extra], _MCRF4XX(buf, 0xFFFF))    # the CRC runs on: no joined copy
 
 
 def _unpack_payload(unpacker, frame):
@@ -642,9 +648,11 @@ class MavlinkEndpoint:
         self._reused: dict[int, object] = {}
         self._tx = bytearray(10 + 255 + 2)       # the fast encoder's frame: header, payload, CRC
         self._tx_view = memoryview(self._tx)
-        # the control loop's frames, compiled (``frames``): msgid -> handler(frame)
-        # for a user that takes a whole verified frame instead of a message object
-        self.frame_handlers: dict[int, Callable[[bytes], None]] = {}
+        # the control loop's frames, compiled (``frames``): msgid -> (handler(frame),
+        # CRC_EXTRA byte, name) for a user that takes a whole verified frame
+        # instead of a message object (``take_frames``)
+        self._frame_take: dict[int, tuple] = {}
+        self._frames_ok = not self.signing      # (a signing endpoint verifies every frame with pymavlink)
         self._txf = frames.frame_buffer()
         self._txf_view = memoryview(self._txf)
         self.frame_work = frames.scratch()      # the kernels' aligned work buffer (this endpoint's thread only)
@@ -688,12 +696,12 @@ class MavlinkEndpoint:
         ok = self.transport.write(buf)
         if self.tap is not None:
             self._tap(buf)
-        c = self.counters
         if ok:
+            c = self.counters
             c.tx_packets += 1
             c.tx_bytes += len(buf)
         else:
-            c.tx_dropped += 1
+            self.counters.tx_dropped += 1
         return ok
 
     def send_frame(self, pack, *args) -> bool:
@@ -727,27 +735,39 @@ class MavlinkEndpoint:
                 return mid
         return -1
 
-    def _take_frame(self, data) -> bool:
-        """Hand ``data`` to its frame handler when it is a whole verified
-        frame of a type that has one (counted and tapped as a message)."""
-        hs = self.frame_handlers
-        if not hs or len(data) < 12:
+    def take_frames(self, msgid: int, handler: Callable[[bytes], None] | None) -> None:
+        """``handler(frame)`` gets every message ``msgid`` (ODOMETRY,
+        SET_ACTUATOR_CONTROL_TARGET or TIMESYNC) that arrives as one whole,
+        unsigned datagram with a good CRC -- instead of ``on_message`` getting
+        a message object; counted and tapped as any message.  None: off."""
+        if handler is None:
+            self._frame_take.pop(msgid, None)
+        else:
+            self._frame_take[msgid] = (handler, _EXTRA[_FAST_DECODE[msgid][1]], _FAST_NAME[msgid])
+
+    def _take_frame(self, data, take) -> bool:
+        """Hand ``data`` to its frame handler (``take``: msgid -> handler,
+        CRC_EXTRA, name) when it is one whole verified frame of a type that
+        has one: the checks of ``_whole_frame_id``, the handler's type first."""
+        nb = len(data)
+        if nb < 12:
             return False
-        mid = data[7] | (data[8] << 8) | (data[9] << 16)
-        h = hs.get(mid)
-        if h is None or self._whole_frame_id(data) != mid:
+        t = take.get(data[7] | (data[8] << 8) | (data[9] << 16))
+        if t is None or data[0] != 253 or nb != data[1] + 12 or data[2] != 0 \
+                or not (self._datagrams or self.mav.buf_len() == 0) \
+                or data[-2] | (data[-1] << 8) != _MCRF4XX(t[1], _MCRF4XX(memoryview(data)[1:-2], 0xFFFF)):
             return False
         c = self.counters
-        c.rx_bytes += len(data)
+        c.rx_bytes += nb
         c.rx_packets += 1
-        c.by_type[_FAST_NAME[mid]] += 1
+        c.by_type[t[2]] += 1
         if self.tap is not None:
             self._tap(data)
         try:
-            h(data)
+            t[0](data)
         except Exception as e:  # noqa: BLE001 - a handler bug must not kill the link
             c.handler_errors += 1
-            self.bad("handler error", "%s: %s handling a %s frame", self.name, repr(e), _FAST_NAME[mid])
+            self.bad("handler error", "%s: %s handling a %s frame", self.name, repr(e), t[2])
         return True
 
     def feed(self, data: bytes) -> list:
@@ -852,12 +872,13 @@ class MavlinkEndpoint:
         tr = self.transport
         items = tr.read(limit)
         now_ns = 0
+        take = self._frame_take if self._frames_ok else None
         for data in items:
             stamp = getattr(data, "stamp_ns", 0)
             if not stamp:                     # no kernel stamp: the read's time stands for it
                 stamp = now_ns = now_ns or time.time_ns()
             self.rx_stamp_ns = stamp
-            if self._take_frame(data):
+            if take and self._take_frame(data, take):
                 tr.verified(data)
                 continue
             msgs = self.feed(data)

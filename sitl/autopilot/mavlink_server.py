@@ -22,6 +22,7 @@ import math
 import struct
 import time
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
@@ -127,8 +128,7 @@ class MavlinkServer:
         if isinstance(ep, MavlinkEndpoint):
             ep.reuse_messages = True     # _on_message keeps no per-period message past its call
             # the per-period command as a whole frame, decoded in one compiled call
-            ep.frame_handlers[mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET] = \
-                lambda f, ls=ls: self._on_actuator_frame(ls, f)
+            ep.take_frames(mav.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET, partial(self._on_actuator_frame, ls))
             ls.frames = True
         for msgid, hz in streams.DEFAULT_STREAMS[kind].items():
             ls.interval_us[msgid] = self.ap.Ts * 1e6 if hz is None else 1e6 / hz

@@ -457,7 +457,7 @@ class Autopilot:
         for _ in range(64):
             from_cmd, lam = self._rotor_thrust()
             x = np.empty(13)
-            noise = sn.rng.standard_normal(12) if sn.cfg.enabled else sn._zeros     # as FusedStateSensor.measure
+            noise = sn.noise()
             fresh, thrust = vehicle_period(from_cmd, self._cmd, pl.curve_k, lam, pl.ps, n_sub, h, pl.q, pl.J,
                                            pl.J_inv, pl.M, pl.r_tip, pl.feet, pl.walls, pl.truth,
                                            sn.state, sn.params, noise, x, self.odom_fields)

@@ -145,6 +145,9 @@ def _delay(ss, sp, x, out):
     out[:] = ss[SS_RING + 13 * old:SS_RING + 13 * old + 13]
 
 
+_NOISE_BLOCK = 256       # sensor samples' noise drawn at once
+
+
 class FusedStateSensor:
     def __init__(self, cfg, rate_hz: float, seed: int):
         self.cfg = cfg
@@ -152,10 +155,26 @@ class FusedStateSensor:
         self.params = sensor_params(cfg, rate_hz)
         self.state = sensor_state(self.params)
         self._zeros = np.zeros(12)
+        self._block = np.empty((0, 12))
+        self._next = 0
+
+    def noise(self) -> np.ndarray:
+        """The next sample's 12 standard normals (zeros with the noise off).
+        The stream is drawn a block of rows at a time: numpy's generator fills
+        an array value after value, so these are the numbers one draw of 12 per
+        sample gives (the in-process loop draws the whole flight at once)."""
+        if not self.cfg.enabled:
+            return self._zeros
+        i = self._next
+        if i == self._block.shape[0]:
+            self._block = self.rng.standard_normal((_NOISE_BLOCK, 12))
+            i = 0
+        self._next = i + 1
+        return self._block[i]
 
     def measure(self, t: float, pos, vel, R, omega) -> np.ndarray:
         """13-vector state (pos, quat, vel, omega) as the controller gets it."""
-        noise = self.rng.standard_normal(12) if self.cfg.enabled else self._zeros
+        noise = self.noise()
         x = np.empty(13)
         sensor_sample(self.state, self.params, noise, np.asarray(pos, float), np.asarray(vel, float),
                       np.ascontiguousarray(R, dtype=float), np.asarray(omega, float), x)
