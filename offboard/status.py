@@ -13,7 +13,7 @@ import sys
 import time
 
 from .argtypes import positive_float
-from .mavlink.links import LinkError, parse_url
+from .mavlink.transports import LinkError, parse_url
 
 
 def add_status_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:

@@ -1,7 +1,7 @@
 """A transport wrapper that breaks a link on purpose (tests, the reliability bench)."""
 from __future__ import annotations
 
-from offboard.mavlink.links import Transport
+from offboard.mavlink.transports import Transport
 
 
 class FaultyTransport(Transport):

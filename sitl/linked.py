@@ -33,7 +33,9 @@ from offboard.app import eventloop
 from offboard.app.mavlink_link import APP_COMPID, APP_SYSID, MavlinkAutopilotLink
 from offboard.app.session import AppResult, OffboardApp
 from offboard.config import Config
-from offboard.mavlink.links import FdTransport, MavlinkEndpoint, UdpTransport, load_signing_key, open_serial
+from offboard.mavlink.links import MavlinkEndpoint
+from offboard.mavlink.signing import load_signing_key
+from offboard.mavlink.transports import FdTransport, UdpTransport, open_serial
 from offboard.mission import Scenario
 from offboard.mission import effective_config
 from sitl.inproc import SimResult, run_inproc

@@ -87,7 +87,8 @@ def sim_main(args) -> int:
         writable_file(args.json, "--json")
     key = None
     if args.signing_key:
-        from offboard.mavlink.links import LinkError, load_signing_key
+        from offboard.mavlink.signing import load_signing_key
+        from offboard.mavlink.transports import LinkError
         try:
             key = load_signing_key(args.signing_key)
         except LinkError as e:

@@ -18,7 +18,8 @@ import sys
 
 from offboard.app import eventloop
 from offboard.config import ConfigError
-from offboard.mavlink.links import LinkError, UdpTransport, load_signing_key, open_serial, parse_url
+from offboard.mavlink.signing import load_signing_key
+from offboard.mavlink.transports import LinkError, UdpTransport, open_serial, parse_url
 from offboard.mission import load_flight
 
 from .autopilot import Autopilot

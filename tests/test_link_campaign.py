@@ -255,7 +255,7 @@ def test_garbage_on_the_gcs_port_changes_nothing_in_a_lockstep_flight(tmp_path):
     state = {}
 
     def add_gcs(app):
-        from offboard.mavlink.links import UdpTransport
+        from offboard.mavlink.transports import UdpTransport
         ap = app.truth_source.plant_half.__self__
         g = UdpTransport(("127.0.0.1", 0), ("127.0.0.1", 9))
         ap.add_link(g, "gcs", name="gcs")

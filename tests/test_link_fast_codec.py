@@ -8,7 +8,8 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
-from offboard.mavlink.links import MavlinkEndpoint, UdpTransport
+from offboard.mavlink.links import MavlinkEndpoint
+from offboard.mavlink.transports import UdpTransport
 
 NAN21 = [float("nan")] + [0.0] * 20
 

@@ -12,7 +12,8 @@ from pymavlink.dialects.v20 import common as mav
 from offboard.control.records import MEASURED, new as new_record
 from offboard.mavlink import frames
 from offboard.mavlink.codec import checked_state_from_odometry
-from offboard.mavlink.links import MavlinkEndpoint, Transport
+from offboard.mavlink.links import MavlinkEndpoint
+from offboard.mavlink.transports import Transport
 
 NAN42 = np.full(42, np.nan)
 

@@ -12,7 +12,7 @@ import textwrap
 import pytest
 
 from offboard.config import load_config
-from offboard.mavlink.links import UdpTransport
+from offboard.mavlink.transports import UdpTransport
 from offboard.mission import load_scenario
 from sitl.linked import fly_linked
 from sitl.autopilot.mavlink_server import GCS_BUDGET_DATAGRAMS

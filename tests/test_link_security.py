@@ -16,7 +16,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from offboard.config import load_config
-from offboard.mavlink.links import MavlinkEndpoint, UdpTransport, open_transport
+from offboard.mavlink.links import MavlinkEndpoint
+from offboard.mavlink.transports import UdpTransport, open_transport
 from offboard.mission import load_scenario
 from sitl.autopilot import Autopilot
 
@@ -112,7 +113,7 @@ def test_a_random_datagram_between_frames_loses_no_frame():
 def test_a_stream_link_still_joins_a_frame_split_across_reads():
     """Serial is a byte stream: a frame in two reads is one frame (no reset)."""
     r, w = os.pipe()
-    from offboard.mavlink.links import FdTransport
+    from offboard.mavlink.transports import FdTransport
     ep = MavlinkEndpoint(FdTransport(r, "pipe"), 1, 191)
     try:
         pkt = _heartbeat().pack(mav.MAVLink(None, 1, 1))

@@ -7,7 +7,8 @@ import asyncio
 import pytest
 
 from offboard.config import load_config
-from offboard.mavlink.links import LinkError, load_signing_key
+from offboard.mavlink.signing import load_signing_key
+from offboard.mavlink.transports import LinkError
 from offboard.mission import load_scenario
 from sitl.inproc import run_inproc
 from sitl.linked import fly_linked, run_sim

@@ -11,7 +11,7 @@ import pytest
 
 from offboard.app.fly import add_fly_arguments, fly_main
 from offboard.config import load_config
-from offboard.mavlink.links import LinkError, LinkSpec, UdpTransport, parse_url
+from offboard.mavlink.transports import LinkError, LinkSpec, UdpTransport, parse_url
 from offboard.mission import load_scenario
 from sitl.linked import fly_linked
 from offboard.status import add_status_arguments, gather_status, mavsdk_url, status_main

@@ -15,7 +15,7 @@ from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 from offboard.config import load_config
-from offboard.mavlink.links import UdpTransport
+from offboard.mavlink.transports import UdpTransport
 from offboard.mission import load_scenario
 from sitl.autopilot import Autopilot
 

@@ -9,7 +9,7 @@ import time
 import numpy as np
 
 from offboard.config import load_config
-from offboard.mavlink.links import UdpTransport
+from offboard.mavlink.transports import UdpTransport
 from offboard.mission import load_scenario
 from sitl.linked import run_sim
 

@@ -14,7 +14,8 @@ from pymavlink.dialects.v20 import common as mav
 
 from offboard.config import load_config
 from offboard.mavlink.codec import CAP_SET_ACTUATOR_TARGET, px4_mode_of, px4_version_of
-from offboard.mavlink.links import MavlinkEndpoint, UdpTransport
+from offboard.mavlink.links import MavlinkEndpoint
+from offboard.mavlink.transports import UdpTransport
 from offboard.mission import load_scenario
 from sitl.autopilot import Autopilot
 from sitl.autopilot.mavlink_server import statustext_chunks

@@ -11,7 +11,9 @@ import sys
 import numpy as np
 
 from offboard.config import ConfigError
-from offboard.mavlink.links import LinkError, load_signing_key, open_endpoint
+from offboard.mavlink.links import open_endpoint
+from offboard.mavlink.signing import load_signing_key
+from offboard.mavlink.transports import LinkError
 from offboard.mission import load_flight
 
 from . import eventloop

@@ -30,7 +30,8 @@ from pymavlink.dialects.v20 import common as mav
 from offboard.geometry import quat_is_valid, quat_to_rot, rot_to_euler
 from offboard.mavlink import frames
 from offboard.mavlink.codec import all_finite, px4_mode_of
-from offboard.mavlink.links import MavlinkEndpoint, Transport
+from offboard.mavlink.links import MavlinkEndpoint
+from offboard.mavlink.transports import Transport
 
 from . import streams
 from .commander import CRITICAL, SP_ACTUATOR, SP_ATTITUDE, SP_POSITION, WARNING, Mode, Result

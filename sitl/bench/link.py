@@ -35,7 +35,8 @@ from offboard.app import eventloop
 from offboard.app.mavlink_link import APP_COMPID, APP_SYSID, MavlinkAutopilotLink
 from offboard.app.session import OffboardApp
 from offboard.config import load_config
-from offboard.mavlink.links import MavlinkEndpoint, UdpTransport
+from offboard.mavlink.links import MavlinkEndpoint
+from offboard.mavlink.transports import UdpTransport
 from offboard.mission import load_scenario
 from sitl.linked import run_sim
 

@@ -33,7 +33,8 @@ def fly_against_a_plant_process(scenario: str = "paper-sim", sets=(), sinks=(), 
     from offboard.app.mavlink_link import APP_COMPID, APP_SYSID, MavlinkAutopilotLink
     from offboard.app.session import OffboardApp
     from offboard.config import load_config
-    from offboard.mavlink.links import MavlinkEndpoint, UdpTransport
+    from offboard.mavlink.links import MavlinkEndpoint
+    from offboard.mavlink.transports import UdpTransport
     from offboard.mission import load_scenario
 
     cfg_sets = [s for s in sets if not s.startswith("scenario.")]
