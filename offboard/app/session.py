@@ -620,8 +620,33 @@ class OffboardApp:
 
     # ------------------------------------------------------------------
     # the sequence
+    def _warm_kernels(self) -> None:
+        """Load every compiled kernel a flight steps -- or, on a fresh install
+        or after an upgrade, compile them: tens of seconds -- before the link is
+        served, on a state at the scenario's start: a compile inside the
+        preflight's measuring windows or the take-over would stall the very
+        state stream they judge (and, against the built-in plant, the plant)."""
+        x = new_record(MEASURED)
+        x["position"] = self.sc.initial.position_m
+        x["q"] = (1.0, 0.0, 0.0, 0.0)
+        warm_fc = FlightComputer(self.cfg, self.sc)
+        warm_fc.tick(0.0, x.copy())
+        self._hover_command(x)            # the priming's kernels too (a compile there would break the stream)
+        self.loss_of_control.warm(x)
+        warm_truth = getattr(self.truth_source, "warm", None)     # simulation truth kernels, if any
+        if callable(warm_truth):
+            warm_truth(warm_fc.controller)
+        for snk in self.sinks:             # sinks with compiled kernels (the flight log) compile now too
+            warm = getattr(snk, "warm", None)
+            if callable(warm):
+                try:
+                    warm()
+                except Exception:  # noqa: BLE001 - a sink never stops the flight
+                    self.sink_errors += 1
+
     async def run(self) -> AppResult:
         loop = asyncio.get_running_loop()
+        self._warm_kernels()
         self._hb_seen = asyncio.Event()
         lk = self.link
         lk.on_state, lk.on_status, lk.on_ack = self._on_state, self._on_status, self._on_ack
@@ -726,22 +751,8 @@ class OffboardApp:
         why = await self.link.check_autopilot()
         if why:
             raise Refused(why)
-        # load the compiled controller now, not in the first control period,
-        # and keep what exists out of the garbage collector's full passes
-        warm_fc = FlightComputer(self.cfg, self.sc)
-        warm_fc.tick(0.0, x.copy())
-        self._hover_command(x)            # the priming's kernels too (a compile there would break the stream)
-        self.loss_of_control.warm(x)
-        warm_truth = getattr(self.truth_source, "warm", None)     # simulation truth kernels, if any
-        if callable(warm_truth):
-            warm_truth(warm_fc.controller)
-        for snk in self.sinks:             # sinks with compiled kernels (the flight log) compile now too
-            warm = getattr(snk, "warm", None)
-            if callable(warm):
-                try:
-                    warm()
-                except Exception:  # noqa: BLE001 - a sink never stops the flight
-                    self.sink_errors += 1
+        # (the kernels were loaded before the link was served: _warm_kernels)
+        # keep what exists out of the garbage collector's full passes
         gc.collect()
         gc.freeze()
         self._event(f"preflight ok: state {got:.0f} Hz, thrust margin {margin:.1f} x hover, "
