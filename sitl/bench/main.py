@@ -77,6 +77,7 @@ GROUPS = {
     "recorder": "sitl.bench.recorder",
     "telemetry": "offboard.telemetry.bench",
     "link": "sitl.bench.link",
+    "bytecodes": "sitl.bench.bytecodes",
     "sweep": "sitl.bench.sweep",
     "px4_zenoh": "offboard.px4_zenoh.bench",
     "px4_zenoh_link": "sitl.bench.zenoh",
