@@ -626,6 +626,7 @@ class OffboardApp:
         served, on a state at the scenario's start: a compile inside the
         preflight's measuring windows or the take-over would stall the very
         state stream they judge (and, against the built-in plant, the plant)."""
+        t0 = time.perf_counter()
         x = new_record(MEASURED)
         x["position"] = self.sc.initial.position_m
         x["q"] = (1.0, 0.0, 0.0, 0.0)
@@ -643,6 +644,10 @@ class OffboardApp:
                     warm()
                 except Exception:  # noqa: BLE001 - a sink never stops the flight
                     self.sink_errors += 1
+        took = time.perf_counter() - t0
+        if took > 2.0:                     # nothing cached for this version: they were compiled
+            self._event(f"compiled the flight's kernels in {took:.0f} s (a new install or version; "
+                        "the next start loads them from the cache)")
 
     async def run(self) -> AppResult:
         loop = asyncio.get_running_loop()
