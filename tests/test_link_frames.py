@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from offboard.control.records import MEASURED, new as new_record
 from offboard.mavlink import frames
-from offboard.mavlink.codec import checked_state_from_odometry
+from offboard.mavlink.codec import state_from_odometry
 from offboard.mavlink.links import MavlinkEndpoint
 from offboard.mavlink.transports import Transport
 
@@ -47,10 +47,10 @@ def test_the_compiled_odometry_frame_is_pymavlinks_bytes_and_reads_back_as_the_m
         n = frames.pack_odometry(buf, work, k, 1, 1, tu, f, cov, mav.MAV_FRAME_LOCAL_NED, child, reset, est, quality)
         want = _packed(msg, k, 1, 1)
         assert bytes(buf[:n]) == want, k
-        # decoded: the very record pymavlink's message gives the link's message path
+        # decoded: the very record pymavlink's message gives through the codec
         fast, slow = new_record(MEASURED), new_record(MEASURED)
         status, t = frames.odometry_state(want, fast, work)
-        assert checked_state_from_odometry(mav.MAVLink(None).parse_buffer(want)[0], slow)
+        state_from_odometry(mav.MAVLink(None).parse_buffer(want)[0], slow)      # pymavlink decodes, the codec converts
         assert status == frames.OK and t == tu
         assert fast.tobytes() == slow.tobytes(), k
 

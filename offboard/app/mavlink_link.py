@@ -17,10 +17,9 @@ import time
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
-from offboard.geometry import quat_is_valid
 from offboard.control.records import MEASURED, new as new_record
 from offboard.mavlink.codec import (CAP_SET_ACTUATOR_TARGET, PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD,
-                                    checked_state_from_odometry, px4_mode_name, px4_version_of, warm_kernels)
+                                    WHY, px4_mode_name, px4_version_of)
 from offboard.mavlink import frames
 from offboard.mavlink.links import MavlinkEndpoint
 
@@ -107,8 +106,7 @@ class MavlinkAutopilotLink(AutopilotLink):
         self.ep.tap = fn
 
     def attach(self, loop) -> None:
-        warm_kernels()                         # the decode kernels, before the first state arrives
-        frames.warm_kernels()
+        frames.warm_kernels()                  # the frame kernels, before the first state arrives
         self.ep.on_message = self._on_message
         self.ep.reuse_messages = True          # _on_message keeps no per-period message past its call
         # the per-period state as a whole frame, decoded in one compiled call
@@ -255,24 +253,13 @@ class MavlinkAutopilotLink(AutopilotLink):
         status, tu = frames.odometry_state(frame, x, self.ep.frame_work)
         if status != frames.OK:
             self.counters.rx_invalid += 1
-            why = "a non-unit quaternion" if status == frames.BAD_QUATERNION else "NaN/inf fields"
-            self.ep.warn("invalid state", "ODOMETRY at %d us with %s dropped", tu, why)
+            self.ep.warn("invalid state", "ODOMETRY at %d us with %s dropped", tu, WHY[status])
             return
         if self.on_state is not None:
             self.on_state(tu, x, self.ep.rx_time_ns)
 
     def _on_odometry(self, m) -> None:
-        t_in = self.ep.rx_time_ns
-        h, tg = m._header, self.target
-        if tg is None or h.srcSystem != tg[0] or h.srcComponent != tg[1]:      # _from_target, every period
-            if self.target is not None:
-                self.counters.rx_wrong_target += 1
-            return
-        x = self._x
-        if not checked_state_from_odometry(m, x):
-            self.counters.rx_invalid += 1
-            why = "a non-unit quaternion" if not quat_is_valid(m.q) else "NaN/inf fields"
-            self.ep.warn("invalid state", "ODOMETRY at %d us with %s dropped", m.time_usec, why)
-            return
-        if self.on_state is not None:
-            self.on_state(m.time_usec, x, t_in)
+        """ODOMETRY as a message object (a signed link, or a datagram of
+        several frames): its frame (ODOMETRY is MAVLink 2 only) through the
+        same decode."""
+        self._on_odometry_frame(bytes(m.get_msgbuf()))

@@ -145,30 +145,26 @@ def _decode_0d(f, out, body_twist):
 
 _QUAT_TOL = quat_is_valid.__defaults__[0]     # the one tolerance of geometry.quat_is_valid
 
+# what the link's checks say of a received state (``checked_state``)
+OK, NOT_FINITE, BAD_QUATERNION = 0, 2, 3
+WHY = {NOT_FINITE: "NaN/inf fields", BAD_QUATERNION: "a non-unit quaternion"}
+
 
 @njit
-def _checked_kernel(f, out, tol, body_twist):
-    """Decode (like decode_odometry) unless a field is NaN/inf or the
-    quaternion's norm is off by more than tol; True when decoded."""
+def checked_state(f, out, tol, body_twist):
+    """The control loop's decode of the 13 ODOMETRY fields ``f`` into ``out``
+    (a MEASURED record, 0-d; like decode_odometry) and OK -- or, ``out``
+    untouched, NOT_FINITE for a NaN/inf field, BAD_QUATERNION for a
+    quaternion whose norm is off by more than tol (``geometry.quat_is_valid``
+    with its tolerance), in one compiled pass."""
     for i in range(13):
         if not math.isfinite(f[i]):
-            return False
+            return NOT_FINITE
     n = math.sqrt(f[3] * f[3] + f[4] * f[4] + f[5] * f[5] + f[6] * f[6])
     if abs(n - 1.0) > tol:
-        return False
+        return BAD_QUATERNION
     _decode_0d(f, out, body_twist)
-    return True
-
-
-def checked_state_from_odometry(msg, out) -> bool:
-    """The control loop's decode: fill ``out`` (a MEASURED record, 0-d array) from a pymavlink ODOMETRY and
-    return True, or return False (``out`` untouched) for NaN/inf fields or
-    a non-unit quaternion -- the verdict of ``geometry.quat_is_valid`` with
-    its tolerance, in one compiled pass."""
-    q = msg.q
-    f = np.array((msg.x, msg.y, msg.z, q[0], q[1], q[2], q[3], msg.vx, msg.vy, msg.vz,
-                  msg.rollspeed, msg.pitchspeed, msg.yawspeed))
-    return _checked_kernel(f, out, _QUAT_TOL, msg.child_frame_id != _MAV_FRAME_LOCAL_NED)
+    return OK
 
 
 def state_from_odometry(msg, out=None):
@@ -197,5 +193,5 @@ def warm_kernels() -> None:
     f = np.empty(13)
     encode_odometry(x, f)
     out = new_record(MEASURED)
-    _checked_kernel(f, out, _QUAT_TOL, True)
-    _checked_kernel(f, out, _QUAT_TOL, False)
+    checked_state(f, out, _QUAT_TOL, True)
+    checked_state(f, out, _QUAT_TOL, False)

@@ -25,21 +25,22 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from .._jit import njit
-from .codec import _QUAT_TOL, _checked_kernel
+from ..control.records import MEASURED, new as new_record
+from .codec import BAD_QUATERNION, NOT_FINITE, OK, _MAV_FRAME_LOCAL_NED, _QUAT_TOL, checked_state  # noqa: F401 (the verdicts)
 
 MSG_ODOMETRY = mavlink2.MAVLINK_MSG_ID_ODOMETRY
 MSG_SET_ACTUATOR_CONTROL_TARGET = mavlink2.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET
 CRC_EXTRA_ODOMETRY = mavlink2.MAVLink_odometry_message.crc_extra
 CRC_EXTRA_SET_ACTUATOR_CONTROL_TARGET = mavlink2.MAVLink_set_actuator_control_target_message.crc_extra
 
-ODOMETRY_PAYLOAD = 233           # time_usec, 13 floats, 2 x 21 covariances, 5 one-byte fields
-ACTUATOR_PAYLOAD = 43            # time_usec, 8 controls, group_mlx, target system and component
+# time_usec, 13 floats, 2 x 21 covariances, 5 one-byte fields (233 bytes)
+ODOMETRY_PAYLOAD = mavlink2.MAVLink_odometry_message.unpacker.size
+# time_usec, 8 controls, group_mlx, target system and component (43 bytes)
+ACTUATOR_PAYLOAD = mavlink2.MAVLink_set_actuator_control_target_message.unpacker.size
 FRAME_MAX = 10 + 255 + 2         # header, the longest payload, CRC
 
-# what the decoders say of a frame
-OK, NOT_FINITE, BAD_QUATERNION, OUT_OF_RANGE = 0, 1, 2, 3
-
-_MAV_FRAME_LOCAL_NED = 1
+# what the decoders say of a frame: codec's verdicts (OK, NOT_FINITE, BAD_QUATERNION), and
+OUT_OF_RANGE = 4          # a rotor command outside [0, 1]
 
 
 def scratch() -> np.ndarray:
@@ -164,18 +165,12 @@ def _odometry_state(frame, out, work, tol):
     for i in range(13):
         g[i] = f32[i]
     tu = _get_u64(work, 0)
-    body_twist = work[229] != _MAV_FRAME_LOCAL_NED
-    if _checked_kernel(g, out, tol, body_twist):
-        return OK, tu
-    for i in range(13):
-        if not np.isfinite(g[i]):
-            return NOT_FINITE, tu
-    return BAD_QUATERNION, tu
+    return checked_state(g, out, tol, work[229] != _MAV_FRAME_LOCAL_NED), tu
 
 
 def odometry_state(frame, out, work) -> tuple[int, int]:
     """A whole ODOMETRY frame -> the controller's MEASURED record ``out`` (as
-    ``codec.checked_state_from_odometry``: twist rotated to NED unless
+    ``codec.checked_state``: twist rotated to NED unless
     ``child_frame_id`` says it is in NED already); (OK / NOT_FINITE /
     BAD_QUATERNION, time_usec).  ``out`` is untouched unless OK."""
     return _odometry_state(frame, out, work, _QUAT_TOL)
@@ -202,7 +197,6 @@ def actuator_controls(frame, out, work):
 def warm_kernels() -> None:
     """Compile (or load from the cache) the frame kernels now, before any
     real-time period needs them."""
-    from ..control.records import MEASURED, new as new_record
     buf, work = frame_buffer(), scratch()
     fields = np.zeros(13)
     fields[3] = 1.0

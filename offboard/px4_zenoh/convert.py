@@ -18,14 +18,13 @@ channels 7..12 NaN (PX4: NaN = disarmed / unused).
 """
 from __future__ import annotations
 
-import math
 
 import numpy as np
 
 from ..mavlink.codec import (PX4_AUTO_LAND, PX4_AUTO_LOITER, PX4_AUTO_MISSION, PX4_AUTO_READY, PX4_AUTO_RTL,
                              PX4_AUTO_TAKEOFF, PX4_MAIN_ACRO, PX4_MAIN_ALTCTL, PX4_MAIN_AUTO, PX4_MAIN_MANUAL,
-                             PX4_MAIN_OFFBOARD, PX4_MAIN_POSCTL, PX4_MAIN_STABILIZED, _QUAT_TOL, _checked_kernel,
-                             encode_odometry)
+                             PX4_MAIN_OFFBOARD, PX4_MAIN_POSCTL, PX4_MAIN_STABILIZED, _QUAT_TOL, BAD_QUATERNION,
+                             NOT_FINITE, OK, WHY as _STATE_WHY, checked_state, encode_odometry)  # noqa: F401 (the verdicts)
 
 POSE_FRAME_NED = 1
 VELOCITY_FRAME_NED = 1
@@ -33,10 +32,9 @@ VELOCITY_FRAME_BODY_FRD = 3
 N_ROTORS = 6
 N_CONTROLS = 12
 
-# verdicts of state_from_odometry
-OK, BAD_FRAME, NOT_FINITE, BAD_QUATERNION = 0, 1, 2, 3
-WHY = {BAD_FRAME: "an unsupported pose/velocity frame", NOT_FINITE: "NaN/inf fields",
-       BAD_QUATERNION: "a non-unit quaternion"}
+# verdicts of state_from_odometry: the MAVLink link's (OK, NOT_FINITE, BAD_QUATERNION), and
+BAD_FRAME = 1
+WHY = {BAD_FRAME: "an unsupported pose/velocity frame", **_STATE_WHY}
 
 # PX4 vehicle_status.nav_state <-> (main, sub) custom mode (PX4 commander's mapping)
 NAV_MANUAL, NAV_ALTCTL, NAV_POSCTL, NAV_AUTO_MISSION, NAV_AUTO_LOITER, NAV_AUTO_RTL = 0, 1, 2, 3, 4, 5
@@ -69,12 +67,7 @@ def state_from_odometry(m, out) -> int:
     if m.pose_frame != POSE_FRAME_NED or m.velocity_frame not in (VELOCITY_FRAME_NED, VELOCITY_FRAME_BODY_FRD):
         return BAD_FRAME
     f = np.concatenate((m.position, m.q, m.velocity, m.angular_velocity)).astype(np.float64)
-    if _checked_kernel(f, out, _QUAT_TOL, m.velocity_frame == VELOCITY_FRAME_BODY_FRD):
-        return OK
-    for v in f:
-        if not math.isfinite(v):
-            return NOT_FINITE
-    return BAD_QUATERNION
+    return checked_state(f, out, _QUAT_TOL, m.velocity_frame == VELOCITY_FRAME_BODY_FRD)
 
 
 def fill_odometry(m, x: np.ndarray, t_us: int, scratch: np.ndarray) -> None:
