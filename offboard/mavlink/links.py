@@ -124,7 +124,6 @@ class MavlinkEndpoint:
         # CRC_EXTRA byte, name) for a user that takes a whole verified frame
         # instead of a message object (``take_frames``)
         self._frame_take: dict[int, tuple] = {}
-        self._frames_ok = not self.signing      # (a signing endpoint verifies every frame with pymavlink)
         self._txf = frames.frame_buffer()
         self._txf_view = memoryview(self._txf)
         self.frame_work = frames.scratch()      # the kernels' aligned work buffer (this endpoint's thread only)
@@ -182,30 +181,26 @@ class MavlinkEndpoint:
         unsigned MAVLink 2 frame).  An endpoint that signs sends the same
         message signed (decoded and packed again: the slow path)."""
         mav = self.mav
-        n = pack(self._txf, self.frame_work, mav.seq, mav.srcSystem, mav.srcComponent, *args)
+        frame = bytes(self._txf_view[:pack(self._txf, self.frame_work, mav.seq, mav.srcSystem, mav.srcComponent,
+                                           *args)])
         if self.signing:
-            frame = bytes(self._txf_view[:n])
             return self.send(_FAST_DECODE[frame[7] | (frame[8] << 8) | (frame[9] << 16)][0](frame))
-        return self._transmit(bytes(self._txf_view[:n]))
+        return self._transmit(frame)
 
     def send_raw(self, data: bytes) -> bool:
         """Bytes as they are (tests inject bad input with this)."""
         return self.transport.write(data)
 
     # -- receiving -------------------------------------------------------
-    def _whole_frame_id(self, data) -> int:
-        """The message id when ``data`` is exactly one whole unsigned MAVLink 2
-        frame of a fast-path type with a good CRC (on an endpoint that does not
-        sign), else -1: anything else goes to pymavlink, which counts it."""
-        nb = len(data)
-        # (a datagram endpoint's parser is empty between datagrams: see feed)
-        if nb >= 12 and data[0] == 253 and not self.signing and nb == data[1] + 12 and data[2] == 0 \
-                and (self._datagrams or self.mav.buf_len() == 0):
-            mid = data[7] | (data[8] << 8) | (data[9] << 16)
-            fast = _FAST_DECODE.get(mid)
-            if fast is not None and data[-2] | (data[-1] << 8) == _crc(memoryview(data)[1:-2], fast[1]):
-                return mid
-        return -1
+    def _whole_frame(self, data, extra: bytes) -> bool:
+        """``data`` (12 bytes or more) is exactly one whole unsigned MAVLink 2
+        frame whose CRC, run on over its CRC_EXTRA byte ``extra``, is good --
+        on an endpoint that does not sign: the fast paths' one test; anything
+        else goes to pymavlink, which counts it.  (A datagram endpoint's parser
+        is empty between datagrams: see feed.)"""
+        return (data[0] == 253 and not self.signing and len(data) == data[1] + 12 and data[2] == 0
+                and (self._datagrams or self.mav.buf_len() == 0)
+                and data[-2] | (data[-1] << 8) == _MCRF4XX(extra, _MCRF4XX(memoryview(data)[1:-2], 0xFFFF)))
 
     def take_frames(self, msgid: int, handler: Callable[[bytes], None] | None) -> None:
         """``handler(frame)`` gets every message ``msgid`` (ODOMETRY,
@@ -217,20 +212,16 @@ class MavlinkEndpoint:
         else:
             self._frame_take[msgid] = (handler, _EXTRA[_FAST_DECODE[msgid][1]], _FAST_NAME[msgid])
 
-    def _take_frame(self, data, take) -> bool:
-        """Hand ``data`` to its frame handler (``take``: msgid -> handler,
-        CRC_EXTRA, name) when it is one whole verified frame of a type that
-        has one: the checks of ``_whole_frame_id``, the handler's type first."""
-        nb = len(data)
-        if nb < 12:
+    def _take_frame(self, data) -> bool:
+        """Hand ``data`` to its frame handler when it is a whole verified
+        frame of a type that has one (the handler's type looked up first)."""
+        if len(data) < 12:
             return False
-        t = take.get(data[7] | (data[8] << 8) | (data[9] << 16))
-        if t is None or data[0] != 253 or nb != data[1] + 12 or data[2] != 0 \
-                or not (self._datagrams or self.mav.buf_len() == 0) \
-                or data[-2] | (data[-1] << 8) != _MCRF4XX(t[1], _MCRF4XX(memoryview(data)[1:-2], 0xFFFF)):
+        t = self._frame_take.get(data[7] | (data[8] << 8) | (data[9] << 16))
+        if t is None or not self._whole_frame(data, t[1]):
             return False
         c = self.counters
-        c.rx_bytes += nb
+        c.rx_bytes += len(data)
         c.rx_packets += 1
         c.by_type[t[2]] += 1
         if self.tap is not None:
@@ -246,9 +237,9 @@ class MavlinkEndpoint:
         """Parse bytes; return the accepted messages, count the rest."""
         c = self.counters
         c.rx_bytes += len(data)
-        mid = self._whole_frame_id(data)
-        if mid >= 0:
-            fast = _FAST_DECODE[mid]
+        mid = data[7] | (data[8] << 8) | (data[9] << 16) if len(data) >= 12 else -1
+        fast = _FAST_DECODE.get(mid)
+        if fast is not None and self._whole_frame(data, _EXTRA[fast[1]]):
             if self.reuse_messages:
                 m = self._reused.get(mid)
                 if m is None:
@@ -344,13 +335,13 @@ class MavlinkEndpoint:
         tr = self.transport
         items = tr.read(limit)
         now_ns = 0
-        take = self._frame_take if self._frames_ok else None
+        take = self._frame_take
         for data in items:
             stamp = getattr(data, "stamp_ns", 0)
             if not stamp:                     # no kernel stamp: the read's time stands for it
                 stamp = now_ns = now_ns or time.time_ns()
             self.rx_stamp_ns = stamp
-            if take and self._take_frame(data, take):
+            if take and self._take_frame(data):
                 tr.verified(data)
                 continue
             msgs = self.feed(data)
