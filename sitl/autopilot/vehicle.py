@@ -135,7 +135,7 @@ class Autopilot:
         self.steps_total = 0
         self.x = self.sensor.measure(0.0, self.plant.pos, self.plant.vel, self.plant.R, self.plant.omega)
         self.odom_fields = np.empty(13)              # the ODOMETRY floats of the state last published (float32 values)
-        self.odom_values = self._odometry_values()    # the 13 ODOMETRY floats of self.x (a list)
+        encode_odometry(self.x, self.odom_fields)
         self._lam = np.empty(6)                       # rotor thrust from the offboard command (N)
         self._n_sub = max(1, int(round(self.Ts / self.plant.h)))     # physics steps per period (Plant.advance)
         self._run_start_us = 0
@@ -254,10 +254,11 @@ class Autopilot:
     def rotor_thrust(self) -> np.ndarray:
         return self.plant.rotor_thrust
 
-    def _odometry_values(self) -> list:
-        """The ODOMETRY fields of ``self.x`` (pos, q, body velocity, rates;
-        float32 values), once per state for every link and stream."""
-        encode_odometry(self.x, self.odom_fields)
+    @property
+    def odom_values(self) -> list:
+        """The ODOMETRY fields of the state last published (pos, q, body
+        velocity, rates; float32 values) as floats: for a message object (the
+        zenoh bridge, a GCS stream); a MAVLink link packs ``odom_fields``."""
         return self.odom_fields.tolist()
 
     # ------------------------------------------------------------------
@@ -468,7 +469,6 @@ class Autopilot:
             self._last_step_wall = time.monotonic()
             if fresh:
                 self.x = x
-                self.odom_values = self.odom_fields.tolist()
                 self._publish_state()
                 self._supervise()
                 return
