@@ -38,16 +38,17 @@ def begin_exit_(self, k, x):
     window[0] = False
     return begin_exit(self, k, x)
 S.OffboardApp._connect, S.OffboardApp._begin_exit = connect_, begin_exit_
-r = run_sim(load_config(), load_scenario("paper-sim", ["scenario.duration_s=2"]), "udp")
+r = run_sim(load_config(), load_scenario("paper-sim", ["scenario.duration_s=2"]), TRANSPORT)
 print("STATUS", r.summary["verdict"])
 print("COMPILED", ",".join(seen))
 """
 
 
 @pytest.mark.timeout(300)
-def test_no_kernel_is_compiled_or_loaded_between_the_connect_and_the_end_of_the_flight():
+@pytest.mark.parametrize("transport", ["udp", "zenoh"])
+def test_no_kernel_is_compiled_or_loaded_between_the_connect_and_the_end_of_the_flight(transport):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    p = subprocess.run([sys.executable, "-c", PROBE], cwd=ROOT, env=env, capture_output=True, text=True, timeout=280)
+    p = subprocess.run([sys.executable, "-c", f"TRANSPORT = {transport!r}\n" + PROBE], cwd=ROOT, env=env, capture_output=True, text=True, timeout=280)
     out = dict(line.split(" ", 1) for line in p.stdout.splitlines() if line.startswith(("STATUS", "COMPILED")))
     assert p.returncode == 0, p.stderr[-2000:]
     assert out["STATUS"] == "completed"

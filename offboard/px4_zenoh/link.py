@@ -41,7 +41,7 @@ from pymavlink.dialects.v20 import common as mav
 
 from ..app.link import (CMD_ARM, CMD_DISARM, CMD_LAND, CMD_OFFBOARD, CMD_STATE_RATE, LANDED_IN_AIR, LANDED_ON_GROUND,
                         RESULT_UNSUPPORTED, AutopilotLink)
-from ..mavlink.codec import PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, px4_custom_mode, px4_mode_name
+from ..mavlink.codec import PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, px4_custom_mode, px4_mode_name, warm_kernels
 from ..mavlink.links import LinkCounters, _RateLimitedLog
 from . import convert as cv
 from .messages import RELEASES, TOPICS, DecodeError, VersionMismatch, parse_entity_token, parse_key, peer_registry
@@ -195,6 +195,10 @@ class ZenohAutopilotLink(_Translator, AutopilotLink):
         self._motors = r.new("ActuatorMotors")
         self._ocm = r.new("OffboardControlMode", direct_actuator=True)
         self._cmd = r.new("VehicleCommand")
+
+    def attach(self, loop) -> None:
+        warm_kernels()                     # the state decode kernel, before the first state arrives
+        super().attach(loop)
 
     # -- in ---------------------------------------------------------------------
     def _on_sample(self, topic: str, key: str, payload: bytes, att, rx_ns: int) -> None:
