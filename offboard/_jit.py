@@ -92,3 +92,31 @@ def njit(fn=None, **kw):
     if fn is None:
         return lambda f: _njit(**opts)(f)
     return _njit(**opts)(fn)
+
+
+def compiled(kernel, *args):
+    """The machine code ``kernel`` runs for arguments of the types of
+    ``args``, as a callable that skips numba's dispatch.
+
+    Every call through a numba dispatcher first works out the type of each
+    argument to pick the compiled version: ~0.03 us a plain array, ~0.15 us
+    a structured record, so a period's kernels with their dozens of
+    arguments pay a few microseconds for it at the control rate.  The
+    per-period callers (the link's frame kernels, the controller step, the
+    plant's period) pass the very same buffers every time, so they look the
+    version up once, here (compiling or loading it from the cache as the
+    dispatcher would).
+
+    Contract: call the result only with arguments of the same types as
+    ``args`` (the same buffers, or ones of the same dtype and shape class):
+    the compiled code trusts its signature.  Under ``NUMBA_DISABLE_JIT``, or
+    for anything that is not a numba dispatcher, ``kernel`` itself."""
+    if numba.config.DISABLE_JIT or not hasattr(kernel, "overloads"):
+        return kernel
+    sig = tuple(numba.typeof(a) for a in args)
+    cres = kernel.overloads.get(sig)
+    if cres is None:
+        kernel.compile(sig)
+        cres = kernel.overloads.get(sig)
+    entry = getattr(cres, "entry_point", None)
+    return kernel if entry is None else entry

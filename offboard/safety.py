@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from ._jit import njit
+from ._jit import compiled, njit
 from .control.records import F8, MEASURED
 
 LOC_NONE, LOC_NONFINITE, LOC_TILT, LOC_SATURATED, LOC_GEOFENCE = 0, 1, 2, 3, 4
@@ -107,6 +107,7 @@ class LossOfControl:
         self.limits = lim
         self.Ts = Ts
         self._st = np.zeros(1)
+        self._kernel = None       # the check's machine code, looked up at the first check (_jit.compiled)
 
     def warm(self, x) -> None:
         """Compile (or load) the kernel now, not in the first control period
@@ -118,7 +119,12 @@ class LossOfControl:
 
     def check(self, x, sat_mask: float) -> str:
         """'' while in control; else why not (one line).  ``x``: MEASURED record (0-d)."""
-        c = _step_0d(x, float(sat_mask), self.limits, self._st)
+        k = self._kernel
+        if x.dtype is not MEASURED:
+            k = _step_0d                      # (numba's dispatch: it checks the record's type)
+        elif k is None:
+            k = self._kernel = compiled(_step_0d, x, 0.0, self.limits, self._st)
+        c = k(x, float(sat_mask), self.limits, self._st)
         return "" if c == LOC_NONE else self.reason(c, x)
 
     def first(self, xs: np.ndarray, sats: np.ndarray) -> tuple[int, str]:

@@ -9,6 +9,7 @@ import numpy as np
 from offboard.config import Config, PlantConfig, build, deep_merge, to_dict, validate_plant
 from offboard.flight import (FlightComputer, FlightRecord, port_energy_from_truth, series_from_record,  # noqa: F401 - re-exported
                              summary_of, true_vehicle)
+from offboard._jit import compiled
 from offboard.geometry import euler_to_rot
 from offboard.mission import Scenario
 # the truth record lives with the compiled loop; consumers that must not
@@ -68,11 +69,17 @@ class TruthProbe:
         self.dm_g = (plant.mass - model_mass) * plant.q[1]
         self.e_grav = 0.0
         self.z0 = float(plant.pos[2])
+        self._kernel = None       # plant_truth_0d's machine code (at the first sample: _jit.compiled)
 
     def sample_plant(self, r=None):
         pl = self.plant
         r = self.row if r is None else r
-        plant_truth_0d(pl.ps, pl.truth, pl.q, pl.J, self.dm_g, self.z0, r)
+        k = self._kernel
+        if r.dtype is not TRUTH:
+            k = plant_truth_0d                # (numba's dispatch: it checks the row's type)
+        elif k is None:
+            k = self._kernel = compiled(plant_truth_0d, pl.ps, pl.truth, pl.q, pl.J, self.dm_g, self.z0, r)
+        k(pl.ps, pl.truth, pl.q, pl.J, self.dm_g, self.z0, r)
         return r
 
     def sample(self):
@@ -94,13 +101,22 @@ class AppTruth:
 
     def __init__(self, plant_half):
         self.plant_half = plant_half     # time_usec -> row | None
+        self._kernel = None              # controller_truth_0d's machine code (_jit.compiled)
 
     def warm(self, controller) -> None:
         """Compile the truth kernel now, not in the first real-time period."""
-        complete_truth(np.full((), np.nan, TRUTH), controller)
+        r = np.full((), np.nan, TRUTH)
+        self._kernel = compiled(controller_truth_0d, r, controller.state, controller.out, controller.model,
+                                controller.tank_enabled, controller.topology == "paper")
+        complete_truth(r, controller)
 
     def row(self, time_usec: int, controller):
         r = self.plant_half(time_usec)
         if r is not None:
-            complete_truth(r, controller)
+            k = self._kernel
+            if k is None or r.dtype is not TRUTH:
+                complete_truth(r, controller)
+            else:
+                k(r, controller.state, controller.out, controller.model, controller.tank_enabled,
+                  controller.topology == "paper")
         return r

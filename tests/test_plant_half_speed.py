@@ -46,13 +46,19 @@ def test_the_linked_plant_reads_unstamped_and_the_app_stamped_and_flies_the_same
 
     def spy(name):
         def wrap(t):
-            read = t.read
+            read, read_one = t.read, t.read_one
 
             def recording(limit=None):
                 out = read(limit)
                 seen[name].extend(getattr(d, "stamp_ns", 0) for d in out)
                 return out
-            t.read = recording
+
+            def recording_one():          # the event loop's reader: one datagram a wake-up
+                d = read_one()
+                if d is not None:
+                    seen[name].append(getattr(d, "stamp_ns", 0))
+                return d
+            t.read, t.read_one = recording, recording_one
             return t
         return wrap
 

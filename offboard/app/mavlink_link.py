@@ -52,6 +52,10 @@ class MavlinkAutopilotLink(AutopilotLink):
         self.custom_mode = 0
         self._x = new_record(MEASURED)     # the decoded fused state
         self._act = mav.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [0.0] * 8)
+        # the per-period frame kernels as machine code (_jit.compiled): the state's
+        # decoder, bound at attach; the command's packer, for the array it was bound to
+        self._odom_state = None
+        self._pack_rotors, self._rotors_bound = frames.pack_actuator, None
         self._pending: dict[int, str] = {}     # MAVLink command id -> session command awaiting its ACK
         self.autopilot_type = None
         self._chunks: dict[int, list] = {}
@@ -107,6 +111,7 @@ class MavlinkAutopilotLink(AutopilotLink):
 
     def attach(self, loop) -> None:
         frames.warm_kernels()                  # the frame kernels, before the first state arrives
+        self._odom_state = frames.odometry_state_kernel(self._x, self.ep.frame_work)
         self.ep.on_message = self._on_message
         self.ep.reuse_messages = True          # _on_message keeps no per-period message past its call
         # the per-period state as a whole frame, decoded in one compiled call
@@ -126,7 +131,11 @@ class MavlinkAutopilotLink(AutopilotLink):
     # -- outgoing ----------------------------------------------------------
     def send_rotors(self, time_usec: int, cmd: np.ndarray) -> None:
         a = self._act
-        self.ep.send_frame(frames.pack_actuator, time_usec, cmd, 0, a.target_system, a.target_component)
+        if cmd is not self._rotors_bound:          # (the session hands the same array every period)
+            self._rotors_bound = cmd
+            self._pack_rotors = self.ep.packer(frames.pack_actuator, time_usec, cmd, 0, a.target_system,
+                                               a.target_component)
+        self.ep.send_frame(self._pack_rotors, time_usec, cmd, 0, a.target_system, a.target_component)
 
     def request_timesync(self) -> None:
         ts1 = time.perf_counter_ns()
@@ -250,7 +259,11 @@ class MavlinkAutopilotLink(AutopilotLink):
                 self.counters.rx_wrong_target += 1
             return
         x = self._x
-        status, tu = frames.odometry_state(frame, x, self.ep.frame_work)
+        k = self._odom_state
+        if k is None:
+            status, tu = frames.odometry_state(frame, x, self.ep.frame_work)
+        else:
+            status, tu = k(frame, x, self.ep.frame_work, frames.QUAT_TOL)
         if status != frames.OK:
             self.counters.rx_invalid += 1
             self.ep.warn("invalid state", "ODOMETRY at %d us with %s dropped", tu, WHY[status])

@@ -23,7 +23,7 @@ import math
 
 import numpy as np
 
-from .._jit import njit
+from .._jit import compiled, njit
 from ..airframe import allocate_into, rotor_lag, thrust_to_command
 from ..geometry import cholesky_solve, cross, mm, mtv, mv, quat_to_rot, se3_log, so3_exp
 from . import records as rc
@@ -1250,6 +1250,7 @@ class Controller:
         sp["joint_ridge_N2"] = c.thrust_scale_joint_ridge_N2
         self.state = rc.new(rc.STATE)
         self.out = rc.new(rc.OUTPUTS)
+        self._step = None         # the step's machine code, looked up at the first step (_jit.compiled)
         self.tank_enabled = bool(tk.enabled)
         self.topology = tk.topology
         self.reset(rotors_spinning)
@@ -1262,7 +1263,13 @@ class Controller:
     def step(self, meas, ref):
         """One period: ``meas`` a MEASURED record, ``ref`` a REFERENCE record
         (0-d arrays, :func:`records.new`)."""
-        controller_step_0d(self.state, meas, ref, self.params, self.model, self.out)
+        k = self._step
+        if k is None or meas.dtype is not rc.MEASURED or ref.dtype is not rc.REFERENCE:
+            k = controller_step_0d            # (numba's dispatch: it checks the records' types)
+            if self._step is None and meas.dtype is rc.MEASURED and ref.dtype is rc.REFERENCE:
+                k = self._step = compiled(controller_step_0d, self.state, meas, ref, self.params, self.model,
+                                          self.out)
+        k(self.state, meas, ref, self.params, self.model, self.out)
         return self.out
 
     @property

@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from .._jit import njit
+from .._jit import compiled, njit
 from ..control.records import MEASURED, new as new_record
 from .codec import BAD_QUATERNION, NOT_FINITE, OK, _MAV_FRAME_LOCAL_NED, _QUAT_TOL, checked_state  # noqa: F401 (the verdicts)
 
@@ -176,6 +176,16 @@ def odometry_state(frame, out, work) -> tuple[int, int]:
     return _odometry_state(frame, out, work, _QUAT_TOL)
 
 
+def odometry_state_kernel(out, work):
+    """``odometry_state``'s kernel as machine code for this record and work
+    buffer (``_jit.compiled``): ``k(frame, out, work, QUAT_TOL)`` ->
+    (verdict, time_usec); ``frame`` any bytes-like object."""
+    return compiled(_odometry_state, bytes(FRAME_MAX), out, work, QUAT_TOL)
+
+
+QUAT_TOL = _QUAT_TOL
+
+
 @njit
 def actuator_controls(frame, out, work):
     """A whole SET_ACTUATOR_CONTROL_TARGET frame -> its first 6 controls in
@@ -192,6 +202,13 @@ def actuator_controls(frame, out, work):
         elif status == OK and (v < 0.0 or v > 1.0):
             status = OUT_OF_RANGE
     return status, _get_u64(work, 0), work[40], work[41], work[42]
+
+
+def actuator_controls_kernel(out, work):
+    """``actuator_controls`` as machine code for this control array and work
+    buffer (``_jit.compiled``): ``k(frame, out, work)``; ``frame`` any
+    bytes-like object."""
+    return compiled(actuator_controls, bytes(FRAME_MAX), out, work)
 
 
 def warm_kernels() -> None:

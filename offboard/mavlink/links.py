@@ -19,6 +19,7 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from .._jit import compiled
 from . import frames
 from .signing import SIGNING_EPOCH_S, UNSIGNED_OK, SigningMAVLink
 from .transports import LinkError, Transport, open_transport
@@ -187,6 +188,13 @@ class MavlinkEndpoint:
             return self.send(_FAST_DECODE[frame[7] | (frame[8] << 8) | (frame[9] << 16)][0](frame))
         return self._transmit(frame)
 
+    def packer(self, pack, *args):
+        """``pack`` of :mod:`frames` as machine code for this endpoint's
+        buffers and arguments of the types of ``args`` (those after the
+        header's: ``_jit.compiled``), for ``send_frame``: a per-period
+        sender that passes the same buffers every time skips numba's dispatch."""
+        return compiled(pack, self._txf, self.frame_work, 0, 0, 0, *args)
+
     def send_raw(self, data: bytes) -> bool:
         """Bytes as they are (tests inject bad input with this)."""
         return self.transport.write(data)
@@ -327,10 +335,24 @@ class MavlinkEndpoint:
         # waiting, lockstep) costs no second read that can only fail
         self.serve(1 if self._datagrams else None)
 
+    def _serve_datagram(self) -> None:
+        """``serve(1)`` with the fewest steps, for the event loop's reader on
+        a transport that reads one datagram at a time (UDP): the control
+        loop's path, one state or one command a wake-up."""
+        self.rx_time_ns = time.perf_counter_ns()
+        tr = self.transport
+        data = tr.read_one()
+        if data is None:
+            return
+        self.rx_stamp_ns = getattr(data, "stamp_ns", 0) or time.time_ns()
+        if self._frame_take and self._take_frame(data):
+            tr.verified(data)
+        else:
+            self._deliver(data)
+
     def serve(self, limit: int | None = None) -> int:
         """Read (at most ``limit`` datagrams or reads) and hand every
         accepted message to ``on_message``; the number of reads."""
-        cb = self.on_message
         self.rx_time_ns = time.perf_counter_ns()     # when the bytes left the socket (latency origin)
         tr = self.transport
         items = tr.read(limit)
@@ -343,18 +365,25 @@ class MavlinkEndpoint:
             self.rx_stamp_ns = stamp
             if take and self._take_frame(data):
                 tr.verified(data)
-                continue
-            msgs = self.feed(data)
-            if msgs:
-                tr.verified(data)
-            for m in msgs:
-                if cb is not None:
-                    try:
-                        cb(m)
-                    except Exception as e:  # noqa: BLE001 - a handler bug must not kill the link
-                        self.counters.handler_errors += 1
-                        self.bad("handler error", "%s: %s handling %s", self.name, repr(e), m.get_type())
+            else:
+                self._deliver(data)
         return len(items)
+
+    def _deliver(self, data) -> None:
+        """Parse one read's bytes; every accepted message to ``on_message``."""
+        msgs = self.feed(data)
+        if not msgs:
+            return
+        self.transport.verified(data)
+        cb = self.on_message
+        if cb is None:
+            return
+        for m in msgs:
+            try:
+                cb(m)
+            except Exception as e:  # noqa: BLE001 - a handler bug must not kill the link
+                self.counters.handler_errors += 1
+                self.bad("handler error", "%s: %s handling %s", self.name, repr(e), m.get_type())
 
     def attach(self, loop, reader: bool = True) -> None:
         """Deliver messages from ``loop``'s reader (call once); ``reader=False``:
@@ -362,7 +391,8 @@ class MavlinkEndpoint:
         self._loop = loop
         self.transport.attach(loop)
         if reader:
-            loop.add_reader(self.transport.fileno(), self._on_readable)
+            fast = self._datagrams and self.transport.read_one is not None
+            loop.add_reader(self.transport.fileno(), self._serve_datagram if fast else self._on_readable)
 
     def close(self) -> None:
         if self._loop is not None:

@@ -91,6 +91,7 @@ class Transport:
     """Non-blocking byte pipe with a file descriptor for the event loop."""
     name = "transport"
     datagrams = False     # True: each read() item is one whole datagram (UDP), not a slice of a stream
+    read_one = None       # a datagram transport's reader of one datagram (or None: none waiting), if it has one
 
     def fileno(self) -> int:
         raise NotImplementedError
@@ -202,28 +203,27 @@ class UdpTransport(Transport):
             if src is not None:
                 self.peer = self.remote = src
 
-    def read(self, limit: int | None = None) -> list[bytes]:
-        out = []
+    def read_one(self):
+        """The next datagram, as ``read`` hands them out, or None when none
+        is waiting (the event loop's reader takes one per wake-up)."""
         peer = self.peer
         stamped = self._stamped
-        while limit is None or len(out) < limit:
+        sock = self.sock
+        while True:
             try:
                 if stamped:
-                    data, anc, _flags, addr = self.sock.recvmsg(65535, 64)
+                    data, anc, _flags, addr = sock.recvmsg(65535, 64)
                 else:
-                    data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return out
-            except OSError:   # ICMP port unreachable surfaces here on Linux
-                return out
+                    data, addr = sock.recvfrom(65535)
+            except OSError:   # nothing waiting (or ICMP port unreachable: it surfaces here on Linux)
+                return None
             if peer is not None and addr != peer:
                 self.foreign_datagrams += 1
                 if self._on_foreign is not None:
                     self._on_foreign(addr, len(data))
                 continue
             if peer is not None and not stamped:
-                out.append(data)        # nothing to learn from it, no kernel stamp: the bytes as they came
-                continue
+                return data        # nothing to learn from it, no kernel stamp: the bytes as they came
             if self._tentative and peer is None:
                 self.remote = addr
             d = Datagram(data)
@@ -233,6 +233,14 @@ class UdpTransport(Transport):
                     if kind == _SO_TIMESTAMPNS and len(cdata) >= _TIMESPEC.size:
                         sec, nsec = _TIMESPEC.unpack_from(cdata)
                         d.stamp_ns = sec * 1_000_000_000 + nsec
+            return d
+
+    def read(self, limit: int | None = None) -> list[bytes]:
+        out = []
+        while limit is None or len(out) < limit:
+            d = self.read_one()
+            if d is None:
+                return out
             out.append(d)
         return out
 

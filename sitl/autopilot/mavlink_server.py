@@ -104,6 +104,11 @@ class MavlinkServer:
         self._odom_tail = (np.array(list(o.pose_covariance) + list(o.velocity_covariance), float), o.frame_id,
                            o.child_frame_id, o.reset_counter, o.estimator_type, o.quality)
         self._ctl = np.zeros(6)      # the rotor commands of the last command frame
+        # the per-period frame kernels as machine code (_jit.compiled): every
+        # endpoint's work buffer is of one type, so one decoder serves them all;
+        # the ODOMETRY packer is bound at the first state (to the autopilot's fields)
+        self._controls = frames.actuator_controls_kernel(self._ctl, frames.scratch())
+        self._pack_odom = None
         self._next_due_wall = 0
         self._loop = None
         self._gcs_task = None
@@ -210,7 +215,11 @@ class MavlinkServer:
                     ap.odometry_stamp_us()                   # (frozen: a new sample, a new stamp)
                     tu = ap.last_state_us                    # the stamp an answer echoes (frozen: not now)
                 if ls.frames:                                # a MAVLink endpoint: the compiled frame
-                    ls.ep.send_frame(frames.pack_odometry, tu, ap.odom_fields, *self._odom_tail)
+                    pack = self._pack_odom
+                    if pack is None:
+                        pack = self._pack_odom = ls.ep.packer(frames.pack_odometry, tu, ap.odom_fields,
+                                                              *self._odom_tail)
+                    ls.ep.send_frame(pack, tu, ap.odom_fields, *self._odom_tail)
                 else:
                     if odom is None:
                         odom = streams.odometry(ap, tu)
@@ -338,7 +347,7 @@ class MavlinkServer:
         """SET_ACTUATOR_CONTROL_TARGET as a whole verified frame (the
         endpoint's fast path): as the message path, in one compiled decode."""
         ctl = self._ctl
-        status, tu, group, ts, tc = frames.actuator_controls(frame, ctl, ls.ep.frame_work)
+        status, tu, group, ts, tc = self._controls(frame, ctl, ls.ep.frame_work)
         if ts != SYSID or tc not in (COMPID, 0):             # _addressed, no broadcast
             ls.ep.counters.rx_wrong_target += 1
             ls.ep.warn("wrong target", "%s for %d/%d ignored (we are %d/%d)", "SET_ACTUATOR_CONTROL_TARGET",

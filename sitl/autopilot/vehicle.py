@@ -43,13 +43,13 @@ import time
 
 import numpy as np
 
-from offboard._jit import njit
+from offboard._jit import compiled, njit
 from offboard.airframe import Airframe, command_to_thrust
 from offboard.mavlink import frames
 from offboard.mavlink.codec import encode_odometry
 from offboard.mission import effective_config
 from sitl.world import TRUTH, TruthProbe, make_plant
-from sitl.physics.sensors import SS_FRESH, FusedStateSensor, sensor_sample
+from sitl.physics.sensors import SS_FRESH, FusedStateSensor, sample_age, sensor_sample
 from sitl.physics.vehicle import Q_LAM_MAX, X_LAM, X_P, X_R, X_V, X_W, plant_advance
 
 from .commander import CRITICAL, INFO, SP_ACTUATOR, WARNING, Commander, CommanderParams, Mode
@@ -137,6 +137,7 @@ class Autopilot:
         self.odom_fields = np.empty(13)              # the ODOMETRY floats of the state last published (float32 values)
         encode_odometry(self.x, self.odom_fields)
         self._lam = np.empty(6)                       # rotor thrust from the offboard command (N)
+        self._period = None                           # vehicle_period's machine code (at the first step)
         self._n_sub = max(1, int(round(self.Ts / self.plant.h)))     # physics steps per period (Plant.advance)
         self._run_start_us = 0
         self._run_now_us = 0          # now_us() while running: start + k Ts, kept as k moves
@@ -174,10 +175,12 @@ class Autopilot:
         spare = make_plant(cfg, scenario, true_vehicle)
         sn = FusedStateSensor(cfg.sensor, self.rate_hz, 0)
         for from_cmd in (True, False):
-            vehicle_period(from_cmd, np.full(6, 0.5), spare.curve_k, np.asarray(self.plant.hover_thrust(), float),
-                           spare.ps, self._n_sub, self.Ts / self._n_sub, spare.q, spare.J, spare.J_inv, spare.M,
-                           spare.r_tip, spare.feet, spare.walls, spare.truth, sn.state, sn.params, np.zeros(12),
-                           np.empty(13), np.empty(13))
+            args = (from_cmd, np.full(6, 0.5), spare.curve_k, np.asarray(self.plant.hover_thrust(), float),
+                    spare.ps, self._n_sub, self.Ts / self._n_sub, spare.q, spare.J, spare.J_inv, spare.M,
+                    spare.r_tip, spare.feet, spare.walls, spare.truth, sn.state, sn.params, np.zeros(12),
+                    np.empty(13), np.empty(13))
+            vehicle_period(*args)
+        self._period = compiled(vehicle_period, *args)     # (a plant like the flight's: the same types)
         TruthProbe(spare, None, scenario, cfg.vehicle.mass_kg).sample_plant(np.full((), np.nan, TRUTH))
         self.nav.hold_thrust(self.x, self.x[0:3].copy(), np.zeros(3), 0.0)
         frames.warm_kernels()
@@ -320,17 +323,18 @@ class Autopilot:
         self._cmd[:] = controls6
         if tu:
             self._cmd_time_us = tu
+        c = self.commander
         if keeps_offboard_alive:
-            self.setpoint(SP_ACTUATOR)
+            c.note_setpoint(SP_ACTUATOR, self._run_now_us if self.running else self.now_us())
         else:
-            self.commander.sp_kind = SP_ACTUATOR
+            c.sp_kind = SP_ACTUATOR
         if self.lockstep and tu == self.last_state_us:
             if self.running:
-                if self.commander.actuator_driven():
+                if c.actuator_driven():
                     self._answered = True
                     self._first_answer = False
                     self._last_answered_wall = time.monotonic()
-                    self._step()
+                    self._step(True)
             else:
                 self._frozen_step()
         return CMD_USED
@@ -446,8 +450,10 @@ class Autopilot:
             return True, self._lam
         return False, np.ascontiguousarray(self.nav.thrust(c.mode, self.sensor.current, self.Ts), float)   # PX4's loops: its newest estimate
 
-    def _step(self) -> None:
-        if self.commander.actuator_driven():
+    def _step(self, driven: bool | None = None) -> None:
+        """One period of physics (and on until a fresh state is out);
+        ``driven``: the commander is known to be actuator-driven now."""
+        if driven or (driven is None and self.commander.actuator_driven()):
             # did the command for the state we published come back in time?
             if self._cmd_time_us == self.last_state_us:
                 self.answered_in_time += 1
@@ -456,12 +462,19 @@ class Autopilot:
         pl, sn = self.plant, self.sensor
         n_sub, h = self._n_sub, self.Ts / self._n_sub
         for _ in range(64):
-            from_cmd, lam = self._rotor_thrust()
+            if driven:                      # (_rotor_thrust's first case, known)
+                from_cmd, lam = True, self._lam
+                driven = None
+            else:
+                from_cmd, lam = self._rotor_thrust()
             x = np.empty(13)
             noise = sn.noise()
-            fresh, thrust = vehicle_period(from_cmd, self._cmd, pl.curve_k, lam, pl.ps, n_sub, h, pl.q, pl.J,
-                                           pl.J_inv, pl.M, pl.r_tip, pl.feet, pl.walls, pl.truth,
-                                           sn.state, sn.params, noise, x, self.odom_fields)
+            args = (from_cmd, self._cmd, pl.curve_k, lam, pl.ps, n_sub, h, pl.q, pl.J, pl.J_inv, pl.M, pl.r_tip,
+                    pl.feet, pl.walls, pl.truth, sn.state, sn.params, noise, x, self.odom_fields)
+            period = self._period
+            if period is None:              # the period's machine code, looked up once (_jit.compiled)
+                period = self._period = compiled(vehicle_period, *args)
+            fresh, thrust = period(*args)
             self.charge_used_As += (0.3 + 0.45 * thrust) * self.Ts
             self.k += 1
             self._run_now_us = self._run_start_us + int(round(self.k * self.Ts * 1e6))
@@ -479,7 +492,8 @@ class Autopilot:
                 return
 
     def _publish_state(self) -> None:
-        now = self.now_us() - self.state_age_us()
+        now = ((self._run_now_us if self.running else self.now_us())
+               - int(round(sample_age(self.sensor.state) * self.Ts * 1e6)))     # now_us() - state_age_us()
         self.last_state_us = now
         if self.record_truth and self.running:
             i = self._truth_i
