@@ -181,9 +181,7 @@ class MavlinkEndpoint:
         ``pack(buf, work, seq, sysid, compid, *args)`` -> its length (an
         unsigned MAVLink 2 frame).  An endpoint that signs sends the same
         message signed (decoded and packed again: the slow path)."""
-        mav = self.mav
-        frame = bytes(self._txf_view[:pack(self._txf, self.frame_work, mav.seq, mav.srcSystem, mav.srcComponent,
-                                           *args)])
+        frame = bytes(self._txf_view[:pack(self._txf, self.frame_work, self.mav.seq, self.sysid, self.compid, *args)])
         if self.signing:
             return self.send(_FAST_DECODE[frame[7] | (frame[8] << 8) | (frame[9] << 16)][0](frame))
         return self._transmit(frame)
@@ -215,19 +213,23 @@ class MavlinkEndpoint:
         SET_ACTUATOR_CONTROL_TARGET or TIMESYNC) that arrives as one whole,
         unsigned datagram with a good CRC -- instead of ``on_message`` getting
         a message object; counted and tapped as any message.  None: off."""
+        key = msgid.to_bytes(3, "little")        # keyed by the frame's own three msgid bytes
         if handler is None:
-            self._frame_take.pop(msgid, None)
+            self._frame_take.pop(key, None)
         else:
-            self._frame_take[msgid] = (handler, _EXTRA[_FAST_DECODE[msgid][1]], _FAST_NAME[msgid])
+            self._frame_take[key] = (handler, _EXTRA[_FAST_DECODE[msgid][1]], _FAST_NAME[msgid])
 
     def _take_frame(self, data) -> bool:
         """Hand ``data`` to its frame handler when it is a whole verified
         frame of a type that has one (the handler's type looked up first)."""
-        if len(data) < 12:
+        t = self._frame_take.get(data[7:10])
+        if t is None or len(data) < 12 or not self._whole_frame(data, t[1]):
             return False
-        t = self._frame_take.get(data[7] | (data[8] << 8) | (data[9] << 16))
-        if t is None or not self._whole_frame(data, t[1]):
-            return False
+        self._frame_in(data, t)
+        return True
+
+    def _frame_in(self, data, t: tuple) -> None:
+        """A whole verified frame to its handler ``t`` (take_frames' entry): counted, tapped."""
         c = self.counters
         c.rx_bytes += len(data)
         c.rx_packets += 1
@@ -239,7 +241,6 @@ class MavlinkEndpoint:
         except Exception as e:  # noqa: BLE001 - a handler bug must not kill the link
             c.handler_errors += 1
             self.bad("handler error", "%s: %s handling a %s frame", self.name, repr(e), t[2])
-        return True
 
     def feed(self, data: bytes) -> list:
         """Parse bytes; return the accepted messages, count the rest."""
@@ -345,7 +346,11 @@ class MavlinkEndpoint:
         if data is None:
             return
         self.rx_stamp_ns = getattr(data, "stamp_ns", 0) or time.time_ns()
-        if self._frame_take and self._take_frame(data):
+        t = self._frame_take.get(data[7:10])
+        # _take_frame's test (_whole_frame) for a datagram, in line: the control loop's every frame
+        if (t is not None and len(data) == data[1] + 12 and data[0] == 253 and data[2] == 0 and not self.signing
+                and data[-2] | (data[-1] << 8) == _MCRF4XX(t[1], _MCRF4XX(memoryview(data)[1:-2], 0xFFFF))):
+            self._frame_in(data, t)
             tr.verified(data)
         else:
             self._deliver(data)

@@ -61,9 +61,10 @@ log = logging.getLogger("hexa.plant")
 
 
 @njit
-def vehicle_period(from_cmd, cmd, curve_k, lam, ps, n_sub, h, q, J, J_inv, M, r_tip, feet, walls, ptruth,
-                   ss, sp, noise, x, fields):
-    """One control period of the simulated vehicle in one compiled call: the
+def vehicle_period(cmd, curve_k, ps, n_sub, h, q, J, J_inv, M, r_tip, feet, walls, ptruth, ss, sp, fields,
+                   from_cmd, lam, noise, x):
+    """One control period of the simulated vehicle in one compiled call (the
+    arguments that stay the same buffers first, those of the period last): the
     rotor thrust (from the normalised offboard commands ``cmd`` on the thrust
     curve when ``from_cmd``, else ``lam`` as given), the physics for the
     period under zero-order hold, the fused-state sensor's sample ``x`` (13)
@@ -137,7 +138,8 @@ class Autopilot:
         self.odom_fields = np.empty(13)              # the ODOMETRY floats of the state last published (float32 values)
         encode_odometry(self.x, self.odom_fields)
         self._lam = np.empty(6)                       # rotor thrust from the offboard command (N)
-        self._period = None                           # vehicle_period's machine code (at the first step)
+        self._period = vehicle_period                 # vehicle_period's machine code (_warm_kernels binds it)
+        self._period_held = None                      # its arguments that stay the same buffers (at the first step)
         self._n_sub = max(1, int(round(self.Ts / self.plant.h)))     # physics steps per period (Plant.advance)
         self._run_start_us = 0
         self._run_now_us = 0          # now_us() while running: start + k Ts, kept as k moves
@@ -175,10 +177,9 @@ class Autopilot:
         spare = make_plant(cfg, scenario, true_vehicle)
         sn = FusedStateSensor(cfg.sensor, self.rate_hz, 0)
         for from_cmd in (True, False):
-            args = (from_cmd, np.full(6, 0.5), spare.curve_k, np.asarray(self.plant.hover_thrust(), float),
-                    spare.ps, self._n_sub, self.Ts / self._n_sub, spare.q, spare.J, spare.J_inv, spare.M,
-                    spare.r_tip, spare.feet, spare.walls, spare.truth, sn.state, sn.params, np.zeros(12),
-                    np.empty(13), np.empty(13))
+            args = (np.full(6, 0.5), spare.curve_k, spare.ps, self._n_sub, self.Ts / self._n_sub, spare.q, spare.J,
+                    spare.J_inv, spare.M, spare.r_tip, spare.feet, spare.walls, spare.truth, sn.state, sn.params,
+                    np.empty(13), from_cmd, np.asarray(self.plant.hover_thrust(), float), np.zeros(12), np.empty(13))
             vehicle_period(*args)
         self._period = compiled(vehicle_period, *args)     # (a plant like the flight's: the same types)
         TruthProbe(spare, None, scenario, cfg.vehicle.mass_kg).sample_plant(np.full((), np.nan, TRUTH))
@@ -459,8 +460,13 @@ class Autopilot:
                 self.answered_in_time += 1
             else:
                 self.answered_late += 1
-        pl, sn = self.plant, self.sensor
-        n_sub, h = self._n_sub, self.Ts / self._n_sub
+        sn, Ts = self.sensor, self.Ts
+        period, held = self._period, self._period_held
+        if held is None:                    # vehicle_period's buffers: the plant's, the sensor's, ours (set once)
+            pl = self.plant
+            held = self._period_held = (self._cmd, pl.curve_k, pl.ps, self._n_sub, Ts / self._n_sub, pl.q, pl.J,
+                                        pl.J_inv, pl.M, pl.r_tip, pl.feet, pl.walls, pl.truth, sn.state, sn.params,
+                                        self.odom_fields)
         for _ in range(64):
             if driven:                      # (_rotor_thrust's first case, known)
                 from_cmd, lam = True, self._lam
@@ -468,16 +474,10 @@ class Autopilot:
             else:
                 from_cmd, lam = self._rotor_thrust()
             x = np.empty(13)
-            noise = sn.noise()
-            args = (from_cmd, self._cmd, pl.curve_k, lam, pl.ps, n_sub, h, pl.q, pl.J, pl.J_inv, pl.M, pl.r_tip,
-                    pl.feet, pl.walls, pl.truth, sn.state, sn.params, noise, x, self.odom_fields)
-            period = self._period
-            if period is None:              # the period's machine code, looked up once (_jit.compiled)
-                period = self._period = compiled(vehicle_period, *args)
-            fresh, thrust = period(*args)
-            self.charge_used_As += (0.3 + 0.45 * thrust) * self.Ts
-            self.k += 1
-            self._run_now_us = self._run_start_us + int(round(self.k * self.Ts * 1e6))
+            fresh, thrust = period(*held, from_cmd, lam, sn.noise(), x)
+            self.charge_used_As += (0.3 + 0.45 * thrust) * Ts
+            k = self.k = self.k + 1
+            self._run_now_us = self._run_start_us + int(round(k * Ts * 1e6))
             self.steps_total += 1
             self._last_step_wall = time.monotonic()
             if fresh:
