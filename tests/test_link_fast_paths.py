@@ -44,9 +44,9 @@ def test_one_compiled_period_of_the_vehicle_is_the_thrust_curve_the_physics_and_
         fresh_a = sa.fresh
         # the fused call
         noise = sb.rng.standard_normal(12) if sb.cfg.enabled else np.zeros(12)
-        fresh_b, total = vehicle_period(from_cmd, cmd, b.curve_k, np.empty(6) if from_cmd else lam_in.copy(), b.ps,
-                                        n, Ts / n, b.q, b.J, b.J_inv, b.M, b.r_tip, b.feet, b.walls, b.truth,
-                                        sb.state, sb.params, noise, x_b, f_b)
+        fresh_b, total = vehicle_period(cmd, b.curve_k, b.ps, n, Ts / n, b.q, b.J, b.J_inv, b.M, b.r_tip, b.feet,
+                                        b.walls, b.truth, sb.state, sb.params, f_b,
+                                        from_cmd, np.empty(6) if from_cmd else lam_in.copy(), noise, x_b)
         assert fresh_b == fresh_a
         assert np.array_equal(a.ps, b.ps) and np.array_equal(a.truth, b.truth)
         assert np.array_equal(x_a, x_b)
