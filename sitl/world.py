@@ -86,9 +86,11 @@ class TruthProbe:
         return complete_truth(self.sample_plant(), self.fc.controller)
 
 
-def complete_truth(r, ctl):
-    """The controller's half of a truth row (right after its step)."""
-    controller_truth_0d(r, ctl.state, ctl.out, ctl.model, ctl.tank_enabled, ctl.topology == "paper")
+def complete_truth(r, ctl, kernel=controller_truth_0d):
+    """The controller's half of a truth row (right after its step);
+    ``kernel``: controller_truth_0d, or its machine code for these types
+    (``AppTruth``)."""
+    kernel(r, ctl.state, ctl.out, ctl.model, ctl.tank_enabled, ctl.topology == "paper")
     return r
 
 
@@ -114,9 +116,5 @@ class AppTruth:
         r = self.plant_half(time_usec)
         if r is not None:
             k = self._kernel
-            if k is None or r.dtype is not TRUTH:
-                complete_truth(r, controller)
-            else:
-                k(r, controller.state, controller.out, controller.model, controller.tank_enabled,
-                  controller.topology == "paper")
+            complete_truth(r, controller, controller_truth_0d if k is None or r.dtype is not TRUTH else k)
         return r

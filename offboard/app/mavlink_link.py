@@ -55,7 +55,7 @@ class MavlinkAutopilotLink(AutopilotLink):
         # the per-period frame kernels as machine code (_jit.compiled): the state's
         # decoder, bound at attach; the command's packer, for the array it was bound to
         self._odom_state = None
-        self._pack_rotors, self._rotors_bound = frames.pack_actuator, None
+        self._pack_rotors = self._rotors_bound = None
         self._pending: dict[int, str] = {}     # MAVLink command id -> session command awaiting its ACK
         self.autopilot_type = None
         self._chunks: dict[int, list] = {}
@@ -259,11 +259,7 @@ class MavlinkAutopilotLink(AutopilotLink):
                 self.counters.rx_wrong_target += 1
             return
         x = self._x
-        k = self._odom_state
-        if k is None:
-            status, tu = frames.odometry_state(frame, x, self.ep.frame_work)
-        else:
-            status, tu = k(frame, x, self.ep.frame_work, frames.QUAT_TOL)
+        status, tu = self._odom_state(frame, x, self.ep.frame_work, frames.QUAT_TOL)
         if status != frames.OK:
             self.counters.rx_invalid += 1
             self.ep.warn("invalid state", "ODOMETRY at %d us with %s dropped", tu, WHY[status])

@@ -1264,11 +1264,10 @@ class Controller:
         """One period: ``meas`` a MEASURED record, ``ref`` a REFERENCE record
         (0-d arrays, :func:`records.new`)."""
         k = self._step
-        if k is None or meas.dtype is not rc.MEASURED or ref.dtype is not rc.REFERENCE:
+        if meas.dtype is not rc.MEASURED or ref.dtype is not rc.REFERENCE:
             k = controller_step_0d            # (numba's dispatch: it checks the records' types)
-            if self._step is None and meas.dtype is rc.MEASURED and ref.dtype is rc.REFERENCE:
-                k = self._step = compiled(controller_step_0d, self.state, meas, ref, self.params, self.model,
-                                          self.out)
+        elif k is None:
+            k = self._step = compiled(controller_step_0d, self.state, meas, ref, self.params, self.model, self.out)
         k(self.state, meas, ref, self.params, self.model, self.out)
         return self.out
 

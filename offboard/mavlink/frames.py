@@ -38,6 +38,7 @@ ODOMETRY_PAYLOAD = mavlink2.MAVLink_odometry_message.unpacker.size
 # time_usec, 8 controls, group_mlx, target system and component (43 bytes)
 ACTUATOR_PAYLOAD = mavlink2.MAVLink_set_actuator_control_target_message.unpacker.size
 FRAME_MAX = 10 + 255 + 2         # header, the longest payload, CRC
+QUAT_TOL = _QUAT_TOL             # the state decoder's quaternion tolerance (geometry.quat_is_valid's)
 
 # what the decoders say of a frame: codec's verdicts (OK, NOT_FINITE, BAD_QUATERNION), and
 OUT_OF_RANGE = 4          # a rotor command outside [0, 1]
@@ -173,7 +174,7 @@ def odometry_state(frame, out, work) -> tuple[int, int]:
     ``codec.checked_state``: twist rotated to NED unless
     ``child_frame_id`` says it is in NED already); (OK / NOT_FINITE /
     BAD_QUATERNION, time_usec).  ``out`` is untouched unless OK."""
-    return _odometry_state(frame, out, work, _QUAT_TOL)
+    return _odometry_state(frame, out, work, QUAT_TOL)
 
 
 def odometry_state_kernel(out, work):
@@ -181,9 +182,6 @@ def odometry_state_kernel(out, work):
     buffer (``_jit.compiled``): ``k(frame, out, work, QUAT_TOL)`` ->
     (verdict, time_usec); ``frame`` any bytes-like object."""
     return compiled(_odometry_state, bytes(FRAME_MAX), out, work, QUAT_TOL)
-
-
-QUAT_TOL = _QUAT_TOL
 
 
 @njit

@@ -225,11 +225,6 @@ class MavlinkEndpoint:
         t = self._frame_take.get(data[7:10])
         if t is None or len(data) < 12 or not self._whole_frame(data, t[1]):
             return False
-        self._frame_in(data, t)
-        return True
-
-    def _frame_in(self, data, t: tuple) -> None:
-        """A whole verified frame to its handler ``t`` (take_frames' entry): counted, tapped."""
         c = self.counters
         c.rx_bytes += len(data)
         c.rx_packets += 1
@@ -241,6 +236,7 @@ class MavlinkEndpoint:
         except Exception as e:  # noqa: BLE001 - a handler bug must not kill the link
             c.handler_errors += 1
             self.bad("handler error", "%s: %s handling a %s frame", self.name, repr(e), t[2])
+        return True
 
     def feed(self, data: bytes) -> list:
         """Parse bytes; return the accepted messages, count the rest."""
@@ -346,11 +342,7 @@ class MavlinkEndpoint:
         if data is None:
             return
         self.rx_stamp_ns = getattr(data, "stamp_ns", 0) or time.time_ns()
-        t = self._frame_take.get(data[7:10])
-        # _take_frame's test (_whole_frame) for a datagram, in line: the control loop's every frame
-        if (t is not None and len(data) == data[1] + 12 and data[0] == 253 and data[2] == 0 and not self.signing
-                and data[-2] | (data[-1] << 8) == _MCRF4XX(t[1], _MCRF4XX(memoryview(data)[1:-2], 0xFFFF))):
-            self._frame_in(data, t)
+        if self._take_frame(data):
             tr.verified(data)
         else:
             self._deliver(data)

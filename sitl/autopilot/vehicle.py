@@ -49,7 +49,7 @@ from offboard.mavlink import frames
 from offboard.mavlink.codec import encode_odometry
 from offboard.mission import effective_config
 from sitl.world import TRUTH, TruthProbe, make_plant
-from sitl.physics.sensors import SS_FRESH, FusedStateSensor, sample_age, sensor_sample
+from sitl.physics.sensors import SS_FRESH, FusedStateSensor, sensor_sample
 from sitl.physics.vehicle import Q_LAM_MAX, X_LAM, X_P, X_R, X_V, X_W, plant_advance
 
 from .commander import CRITICAL, INFO, SP_ACTUATOR, WARNING, Commander, CommanderParams, Mode
@@ -324,18 +324,17 @@ class Autopilot:
         self._cmd[:] = controls6
         if tu:
             self._cmd_time_us = tu
-        c = self.commander
         if keeps_offboard_alive:
-            c.note_setpoint(SP_ACTUATOR, self._run_now_us if self.running else self.now_us())
+            self.setpoint(SP_ACTUATOR)
         else:
-            c.sp_kind = SP_ACTUATOR
+            self.commander.sp_kind = SP_ACTUATOR
         if self.lockstep and tu == self.last_state_us:
             if self.running:
-                if c.actuator_driven():
+                if self.commander.actuator_driven():
                     self._answered = True
                     self._first_answer = False
                     self._last_answered_wall = time.monotonic()
-                    self._step(True)
+                    self._step()
             else:
                 self._frozen_step()
         return CMD_USED
@@ -451,10 +450,9 @@ class Autopilot:
             return True, self._lam
         return False, np.ascontiguousarray(self.nav.thrust(c.mode, self.sensor.current, self.Ts), float)   # PX4's loops: its newest estimate
 
-    def _step(self, driven: bool | None = None) -> None:
-        """One period of physics (and on until a fresh state is out);
-        ``driven``: the commander is known to be actuator-driven now."""
-        if driven or (driven is None and self.commander.actuator_driven()):
+    def _step(self) -> None:
+        """One period of physics (and on until a fresh state is out)."""
+        if self.commander.actuator_driven():
             # did the command for the state we published come back in time?
             if self._cmd_time_us == self.last_state_us:
                 self.answered_in_time += 1
@@ -468,11 +466,7 @@ class Autopilot:
                                         pl.J_inv, pl.M, pl.r_tip, pl.feet, pl.walls, pl.truth, sn.state, sn.params,
                                         self.odom_fields)
         for _ in range(64):
-            if driven:                      # (_rotor_thrust's first case, known)
-                from_cmd, lam = True, self._lam
-                driven = None
-            else:
-                from_cmd, lam = self._rotor_thrust()
+            from_cmd, lam = self._rotor_thrust()
             x = np.empty(13)
             fresh, thrust = period(*held, from_cmd, lam, sn.noise(), x)
             self.charge_used_As += (0.3 + 0.45 * thrust) * Ts
@@ -492,8 +486,7 @@ class Autopilot:
                 return
 
     def _publish_state(self) -> None:
-        now = ((self._run_now_us if self.running else self.now_us())
-               - int(round(sample_age(self.sensor.state) * self.Ts * 1e6)))     # now_us() - state_age_us()
+        now = self.now_us() - self.state_age_us()
         self.last_state_us = now
         if self.record_truth and self.running:
             i = self._truth_i
