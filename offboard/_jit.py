@@ -109,7 +109,10 @@ def compiled(kernel, *args):
 
     Contract: call the result only with arguments of the same types as
     ``args`` (the same buffers, or ones of the same dtype and shape class):
-    the compiled code trusts its signature.  Under ``NUMBA_DISABLE_JIT``, or
+    the compiled code trusts its signature -- numba's unboxing refuses an
+    array of another itemsize or number of dimensions, not one of another
+    dtype of the same size or layout, so a caller handed records from
+    outside checks their dtype first.  Under ``NUMBA_DISABLE_JIT``, or
     for anything that is not a numba dispatcher, ``kernel`` itself."""
     if numba.config.DISABLE_JIT or not hasattr(kernel, "overloads"):
         return kernel

@@ -76,12 +76,16 @@ def test_the_bound_loss_of_control_check_says_what_the_dispatched_one_says():
 
 
 def test_a_record_of_another_type_goes_to_numbas_typing_never_to_the_bound_code():
-    from offboard.control.records import REFERENCE
     ctl = Controller(load_config())
     ref = Mission(load_scenario("paper-sim")).reference(1.0).copy()
     ctl.step(_state(0), ref)
     assert ctl._step is not None                     # bound at the first step
     before = ctl.out.tobytes()
+    # as many bytes as a MEASURED record, other fields: numba's own unboxing
+    # checks only the itemsize and the dimensions, so only the guard stops it
+    other = np.zeros((), np.dtype([("other", "f8", (MEASURED.itemsize // 8,))]))
+    assert other.dtype.itemsize == MEASURED.itemsize
+    other["other"][3] = 1.0
     with pytest.raises(Exception):     # numba's typing finds no MEASURED field in it (bound code would read the bytes)
-        ctl.step(new(REFERENCE), ref)
+        ctl.step(other, ref)
     assert ctl.out.tobytes() == before
